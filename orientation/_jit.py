@@ -1,0 +1,24 @@
+"""Optional numba compilation for batch kernels.
+
+``njit`` compiles a kernel with numba when it can be imported and returns None
+otherwise, so every caller keeps a pure-numpy path. Set ``IMUTRACK_NO_NUMBA=1`` to
+force the numpy paths (tests use it to check that both give the same answer).
+"""
+
+from __future__ import annotations
+
+import os
+
+try:  # numba is a dependency, but a platform it does not support must still work.
+    import numba as _numba
+except ImportError:  # pragma: no cover - exercised only where numba is absent
+    _numba = None
+
+ENABLED = _numba is not None and os.environ.get("IMUTRACK_NO_NUMBA", "") in ("", "0")
+
+
+def njit(function):
+    """numba.njit(cache=True, nogil=True) of ``function``, or None without numba."""
+    if not ENABLED:
+        return None
+    return _numba.njit(cache=True, nogil=True, error_model="numpy")(function)
