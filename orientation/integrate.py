@@ -13,9 +13,10 @@ result is the orientation after sample k.
 Two entry points give the same numbers (to rounding):
 
 * ``GyroIntegrator``: streaming, one sample at a time, plain Python floats (no
-  numpy calls, no allocation per sample);
-* ``integrate_gyro``: a whole array at once, compiled with numba when available and
-  otherwise a vectorised work-efficient prefix scan (the product is associative).
+  numpy calls per sample), through ``exp_step``;
+* ``integrate_gyro``: a whole array at once: ``exp_step`` compiled into a loop with
+  numba when available, otherwise a vectorised work-efficient prefix scan (the
+  product is associative).
 
 Both renormalise after every step, so |q| = 1 to machine precision over any length.
 """
@@ -29,7 +30,47 @@ import numpy as np
 from . import quaternion as quat
 from ._jit import njit
 
-__all__ = ["GyroIntegrator", "integrate_gyro"]
+__all__ = ["GyroIntegrator", "exp_step", "integrate_gyro"]
+
+
+# Below this squared half-angle (theta < 0.05 rad, e.g. 20 rad/s at 200 Hz) sin(theta)/theta
+# and cos(theta) come from their Taylor series: the first omitted terms, theta^10/11! and
+# theta^12/12!, are below 3e-21, so the result is the correctly rounded one, without
+# the cost of sin and cos.
+_SERIES_LIMIT = 0.0025
+
+
+def exp_step(w, x, y, z, gx, gy, gz, dt):
+    """One integration step on scalar floats: (w, x, y, z) * exp((gx, gy, gz) dt / 2), renormalised.
+
+    gx, gy, gz: rad/s in the sensor frame; dt: s. The one definition of the step,
+    used by the streaming integrator in plain Python and compiled into the batch kernel.
+    """
+    hx = 0.5 * dt * gx
+    hy = 0.5 * dt * gy
+    hz = 0.5 * dt * gz
+    t2 = hx * hx + hy * hy + hz * hz
+    # e = exp(h) = (cos theta, h sin(theta)/theta), theta = |h|.
+    if t2 < _SERIES_LIMIT:
+        s = 1.0 - t2 / 6.0 * (1.0 - t2 / 20.0 * (1.0 - t2 / 42.0 * (1.0 - t2 / 72.0)))
+        c = 1.0 - t2 / 2.0 * (1.0 - t2 / 12.0 * (1.0 - t2 / 30.0 * (1.0 - t2 / 56.0 * (1.0 - t2 / 90.0))))
+    else:
+        theta = math.sqrt(t2)
+        s = math.sin(theta) / theta
+        c = math.cos(theta)
+    ex = hx * s
+    ey = hy * s
+    ez = hz * s
+    w, x, y, z = (
+        w * c - x * ex - y * ey - z * ez,
+        w * ex + x * c + y * ez - z * ey,
+        w * ey - x * ez + y * c + z * ex,
+        w * ez + x * ey - y * ex + z * c,
+    )
+    # Renormalise: |q|^2 = 1 + d with |d| ~ 1e-16, and 1/sqrt(1 + d) = 1 - d/2 + O(d^2),
+    # so one Newton step (3 - |q|^2) / 2 is exact to double precision, without sqrt.
+    f = 1.5 - 0.5 * (w * w + x * x + y * y + z * z)
+    return w * f, x * f, y * f, z * f
 
 
 class GyroIntegrator:
@@ -60,49 +101,17 @@ class GyroIntegrator:
 
     def update(self, gyr, dt: float) -> None:
         """Integrate one sample: rate gyr = (x, y, z) rad/s (sensor frame) held for dt seconds."""
-        hx = 0.5 * dt * gyr[0]
-        hy = 0.5 * dt * gyr[1]
-        hz = 0.5 * dt * gyr[2]
-        theta = math.sqrt(hx * hx + hy * hy + hz * hz)
-        # e = exp(h) = (cos theta, h sin(theta)/theta); sin(theta)/theta -> 1 at 0.
-        s = math.sin(theta) / theta if theta > 0.0 else 1.0
-        ew, ex, ey, ez = math.cos(theta), hx * s, hy * s, hz * s
-        w, x, y, z = self.w, self.x, self.y, self.z
-        w, x, y, z = (
-            w * ew - x * ex - y * ey - z * ez,
-            w * ex + x * ew + y * ez - z * ey,
-            w * ey - x * ez + y * ew + z * ex,
-            w * ez + x * ey - y * ex + z * ew,
-        )
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        self.w, self.x, self.y, self.z = w / n, x / n, y / n, z / n
+        self.w, self.x, self.y, self.z = exp_step(self.w, self.x, self.y, self.z, gyr[0], gyr[1], gyr[2], dt)
+
+
+_exp_step_compiled = njit(exp_step)
 
 
 def _integrate_loop(gyr, dt, q0, out):
-    """Compiled kernel: the exact operations of GyroIntegrator.update, in order."""
+    """Batch kernel (compiled): exp_step over every row."""
     w, x, y, z = q0[0], q0[1], q0[2], q0[3]
     for k in range(gyr.shape[0]):
-        half = 0.5 * dt[k]
-        hx = half * gyr[k, 0]
-        hy = half * gyr[k, 1]
-        hz = half * gyr[k, 2]
-        theta = math.sqrt(hx * hx + hy * hy + hz * hz)
-        s = math.sin(theta) / theta if theta > 0.0 else 1.0
-        ew = math.cos(theta)
-        ex = hx * s
-        ey = hy * s
-        ez = hz * s
-        w, x, y, z = (
-            w * ew - x * ex - y * ey - z * ez,
-            w * ex + x * ew + y * ez - z * ey,
-            w * ey - x * ez + y * ew + z * ex,
-            w * ez + x * ey - y * ex + z * ew,
-        )
-        n = math.sqrt(w * w + x * x + y * y + z * z)
-        w /= n
-        x /= n
-        y /= n
-        z /= n
+        w, x, y, z = _exp_step_compiled(w, x, y, z, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt[k])
         out[k, 0] = w
         out[k, 1] = x
         out[k, 2] = y

@@ -137,10 +137,13 @@ def log(q) -> np.ndarray:
     s = np.linalg.norm(vec, axis=-1)
     theta = np.arctan2(s, q[..., 0])  # in [0, pi]
     # v = n theta with n = vec / s. theta / s keeps full precision for tiny s
-    # (atan2(s, w) is then s / w), so only s = 0 itself needs care.
-    out = vec * (theta / np.where(s > 0.0, s, 1.0))[..., None]
+    # (atan2(s, w) is then s / w); where s is 0 (or |vec|^2 underflowed) use that
+    # limit, 1 / w, directly.
+    w = q[..., 0]
+    ratio = np.where(s > 0.0, theta / np.where(s > 0.0, s, 1.0), 1.0 / np.where(w != 0.0, w, 1.0))
+    out = vec * ratio[..., None]
     # q = -1: exp(pi n) = -1 for every unit n; the axis is arbitrary, take x.
-    minus_one = (s == 0.0) & (q[..., 0] < 0.0)
+    minus_one = (s == 0.0) & (w < 0.0)
     return np.where(minus_one[..., None], np.array([np.pi, 0.0, 0.0]), out)
 
 

@@ -1,0 +1,51 @@
+"""A bounded, thread-safe queue of Samples between a source's reader and the estimator.
+
+The reader thread ``put``s; the estimator thread ``drain``s everything waiting in
+one go. When the buffer is full the *new* sample is refused and counted: samples
+already accepted are never discarded.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+
+from orientation.sample import Sample
+
+__all__ = ["SampleBuffer"]
+
+
+class SampleBuffer:
+    """FIFO of at most ``capacity`` samples; overflow refused and counted."""
+
+    def __init__(self, capacity: int = 8192) -> None:
+        if capacity < 1:
+            raise ValueError("capacity must be >= 1")
+        self.capacity = capacity
+        self._items: deque[Sample] = deque()
+        self._ready = threading.Condition(threading.Lock())
+        self.accepted = 0
+        self.overflowed = 0
+
+    def put(self, sample: Sample) -> bool:
+        """Queue one sample; False (and counted) if the buffer is full."""
+        with self._ready:
+            if len(self._items) >= self.capacity:
+                self.overflowed += 1
+                return False
+            self._items.append(sample)
+            self.accepted += 1
+            self._ready.notify()
+            return True
+
+    def drain(self, timeout: float) -> list[Sample]:
+        """All queued samples, oldest first; waits up to ``timeout`` s for the first one."""
+        with self._ready:
+            if not self._items:
+                self._ready.wait(timeout)
+            items = list(self._items)
+            self._items.clear()
+            return items
+
+    def __len__(self) -> int:
+        return len(self._items)

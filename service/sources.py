@@ -1,0 +1,62 @@
+"""Source URLs -> Source objects.
+
+    sim                                   the simulated IMU (profile "random", 200 Hz)
+    sim:PROFILE?rate=200&seed=0&speed=1   a given motion profile, rate (Hz), seed, speed
+"""
+
+from __future__ import annotations
+
+from urllib.parse import parse_qsl
+
+from drivers.source import Source
+from simulator.profiles import PROFILES
+from simulator.source import SimSource
+
+__all__ = ["SourceUrlError", "open_source"]
+
+
+class SourceUrlError(ValueError):
+    """A source URL that names no known source or has bad options."""
+
+
+def _split(url: str) -> tuple[str, str, dict[str, str]]:
+    scheme, _, rest = url.partition(":")
+    target, _, query = rest.partition("?")
+    return scheme, target, dict(parse_qsl(query, keep_blank_values=True, strict_parsing=False))
+
+
+def _number(options: dict[str, str], key: str, default: float, url: str, kind=float):
+    raw = options.pop(key, None)
+    if raw is None:
+        return default
+    try:
+        return kind(raw)
+    except ValueError:
+        raise SourceUrlError(f"{url}: option {key}={raw!r} is not a number") from None
+
+
+def _open_sim(target: str, options: dict[str, str], url: str) -> Source:
+    profile = target or "random"
+    if profile not in PROFILES:
+        raise SourceUrlError(f"{url}: unknown motion profile {profile!r}; known: {', '.join(PROFILES)}")
+    rate = _number(options, "rate", 200.0, url)
+    seed = _number(options, "seed", 0, url, int)
+    speed = _number(options, "speed", 1.0, url)
+    if options:
+        raise SourceUrlError(f"{url}: unknown option(s) {', '.join(sorted(options))} (sim takes rate, seed, speed)")
+    try:
+        return SimSource(profile, rate_hz=rate, seed=seed, speed=speed)
+    except ValueError as exc:
+        raise SourceUrlError(f"{url}: {exc}") from None
+
+
+_OPENERS = {"sim": _open_sim}
+
+
+def open_source(url: str) -> Source:
+    """The Source a URL names; SourceUrlError with the reason otherwise."""
+    scheme, target, options = _split(url.strip())
+    opener = _OPENERS.get(scheme)
+    if opener is None:
+        raise SourceUrlError(f"{url}: unknown source kind {scheme!r}; known: {', '.join(_OPENERS)}")
+    return opener(target, options, url)

@@ -1,0 +1,63 @@
+"""The published orientation: computed once per update, read by every request.
+
+``render_orientation`` turns the estimator's output into the JSON document that
+``GET /orientation`` returns, as bytes, so a request only hands over a reference.
+
+Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
+
+    {"t": 12.345,                       # s, the source's clock, of the last sample
+     "quaternion": {"w": .., "x": .., "y": .., "z": ..},
+     "euler_deg": {"roll": .., "pitch": .., "yaw": ..,
+                   "convention": "ZYX intrinsic (yaw, pitch, roll)"},
+     "frame": "ENU", "mode": "gyro", "absolute": "...",
+     "source": "sim", "samples": 2469, "rate_hz": 200.0}
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from orientation import quaternion as quat
+
+__all__ = ["EULER_CONVENTION", "MODE_MEANING", "OrientationState"]
+
+EULER_CONVENTION = "ZYX intrinsic (yaw, pitch, roll)"
+
+#: What each estimator mode makes absolute (the rest is relative to the start).
+MODE_MEANING = {
+    "gyro": "nothing: orientation relative to the first sample",
+    "imu": "tilt (roll, pitch) against gravity; yaw relative to the start",
+    "marg": "tilt and heading: yaw against magnetic north, earth frame ENU",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class OrientationState:
+    """One published estimate and the bytes of its JSON document."""
+
+    t: float
+    q: tuple[float, float, float, float]
+    samples: int
+    json_bytes: bytes
+
+    @classmethod
+    def render(
+        cls, t: float, q: tuple[float, float, float, float], *, mode: str, source: str, samples: int, rate_hz: float | None
+    ) -> "OrientationState":
+        w, x, y, z = q
+        yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q)).tolist()
+        document = {
+            "t": t,
+            "quaternion": {"w": w, "x": x, "y": y, "z": z},
+            "euler_deg": {"roll": roll, "pitch": pitch, "yaw": yaw, "convention": EULER_CONVENTION},
+            "frame": "ENU",
+            "mode": mode,
+            "absolute": MODE_MEANING[mode],
+            "source": source,
+            "samples": samples,
+            "rate_hz": None if rate_hz is None else round(rate_hz, 3),
+        }
+        return cls(t, q, samples, json.dumps(document, allow_nan=False).encode())

@@ -1,0 +1,98 @@
+"""The simulated IMU as a live Source: samples delivered at their real rate.
+
+``SimSource`` generates the simulator's samples in small chunks and hands each to
+the sink when its timestamp comes due on the host's monotonic clock, so a service
+fed by it behaves as with a real device. The ground truth stays available through
+``profile.orientation(t)`` for any sample time t (s, the simulator's clock, which
+starts at 0).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from drivers.source import Sink, Source
+
+from .imu import ImuSpec, SimulatedImu
+from .profiles import make_profile
+
+__all__ = ["SimSource"]
+
+
+class SimSource(Source):
+    """Simulated IMU in real time. ``speed`` > 1 runs faster than real time."""
+
+    kind = "sim"
+
+    #: Samples generated per chunk are those of this many seconds of simulated time.
+    CHUNK_S = 0.05
+
+    def __init__(
+        self,
+        profile: str = "random",
+        rate_hz: float = 200.0,
+        seed: int = 0,
+        spec: ImuSpec | None = None,
+        sensors: frozenset[str] = frozenset({"gyr", "acc", "mag"}),
+        jitter_s: float = 0.0,
+        speed: float = 1.0,
+    ) -> None:
+        if not rate_hz > 0.0:
+            raise ValueError("rate_hz must be > 0")
+        if not speed > 0.0:
+            raise ValueError("speed must be > 0")
+        self.profile_name = profile
+        self.profile = make_profile(profile, seed=seed)
+        self.rate_hz = float(rate_hz)
+        self.speed = float(speed)
+        self._sensors = frozenset(sensors)
+        self.imu = SimulatedImu(self.profile, rate_hz=rate_hz, spec=spec or ImuSpec(), seed=seed, jitter_s=jitter_s, sensors=self._sensors)
+        self.delivered = 0
+        self.refused = 0
+        self._live = False
+
+    @property
+    def name(self) -> str:
+        return f"sim:{self.profile_name}?rate={self.rate_hz:g}"
+
+    @property
+    def sensors(self) -> frozenset[str]:
+        return self._sensors
+
+    @property
+    def nominal_rate_hz(self) -> float:
+        return self.rate_hz
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        chunk = max(1, round(self.rate_hz * self.CHUNK_S))
+        start = time.monotonic()
+        t0 = None
+        self._live = True
+        try:
+            while not stop.is_set():
+                batch, _truth = self.imu.next_batch(chunk)
+                for sample in batch.samples():
+                    if t0 is None:
+                        t0 = sample.t
+                    due = start + (sample.t - t0) / self.speed
+                    while (wait := due - time.monotonic()) > 0.0:
+                        if stop.wait(min(wait, 0.1)):
+                            return
+                    if sink(sample):
+                        self.delivered += 1
+                    else:
+                        self.refused += 1
+        finally:
+            self._live = False
+
+    def status(self) -> dict:
+        return {
+            "live": self._live,
+            "profile": self.profile_name,
+            "rate_hz": self.rate_hz,
+            "speed": self.speed,
+            "sensors": sorted(self._sensors),
+            "delivered": self.delivered,
+            "refused": self.refused,
+        }

@@ -1,0 +1,170 @@
+"""The service end to end: simulated IMU -> tracker -> real uvicorn on 127.0.0.1 -> HTTP."""
+
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.source import Source
+from orientation import GyroIntegrator
+from orientation import quaternion as quat
+from orientation.sample import Sample, Vec3
+from service.app import create_app
+from service.sources import SourceUrlError, open_source
+from service.tracker import Tracker
+from simulator.imu import ImuSpec
+from simulator.source import SimSource
+
+from .serving import get_json, running_server, wait_for
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class SilentSource(Source):
+    """A source that is connected but delivers nothing until stopped."""
+
+    kind = "silent"
+    name = "silent"
+    sensors = frozenset({"gyr"})
+
+    def run(self, sink, stop: threading.Event) -> None:
+        stop.wait()
+
+    def status(self) -> dict:
+        return {"live": True}
+
+
+def test_orientation_is_503_before_the_first_sample():
+    with running_server(create_app(Tracker(SilentSource(), GyroIntegrator()))) as url:
+        status, body = get_json(url + "/orientation")
+        assert status == 503 and "no sample" in body["detail"]
+        status, health = get_json(url + "/health")
+        assert status == 200 and health["live"] is False and health["samples"]["received"] == 0
+
+
+def test_served_orientation_follows_the_simulated_truth():
+    """Ideal sensors: the served quaternion is the truth relative to the first sample, to 1e-9."""
+    source = SimSource("random", rate_hz=200.0, spec=ImuSpec.ideal(), seed=3, speed=4.0)
+    tracker = Tracker(source, GyroIntegrator())
+    with running_server(create_app(tracker)) as url:
+        wait_for(lambda: tracker.state is not None and tracker.state.samples > 200, what="200 samples")
+        status, first = get_json(url + "/orientation")
+        wait_for(lambda: tracker.state.samples > first["samples"] + 50, what="50 more samples")
+        _, second = get_json(url + "/orientation")
+    assert status == 200
+    for doc in (first, second):
+        q = np.array([doc["quaternion"][c] for c in "wxyz"])
+        assert math.isclose(np.linalg.norm(q), 1.0, abs_tol=1e-12)
+        truth = quat.multiply(quat.conjugate(source.profile.orientation(0.0)), source.profile.orientation(doc["t"]))
+        assert quat.angle_between(q, truth[0]) < 1e-9
+        yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q))
+        e = doc["euler_deg"]
+        assert np.allclose([e["yaw"], e["pitch"], e["roll"]], [yaw, pitch, roll], atol=1e-9)
+        assert e["convention"] == "ZYX intrinsic (yaw, pitch, roll)"
+        assert doc["frame"] == "ENU" and doc["source"] == "sim" and doc["mode"] == "gyro"
+        assert math.isclose(doc["rate_hz"], 200.0, rel_tol=1e-6)
+    assert second["t"] > first["t"] and second["samples"] > first["samples"]
+    assert quat.angle_between([second["quaternion"][c] for c in "wxyz"], [first["quaternion"][c] for c in "wxyz"]) > 0
+
+
+def test_health_reports_live_source_and_counters():
+    source = SimSource("static", rate_hz=100.0, speed=4.0)
+    tracker = Tracker(source, GyroIntegrator())
+    with running_server(create_app(tracker)) as url:
+        wait_for(lambda: tracker.state is not None and tracker.state.samples > 20, what="samples")
+        status, health = get_json(url + "/health")
+        assert status == 200
+        assert health["live"] is True and health["status"] == "ok"
+        assert health["source"]["kind"] == "sim" and health["source"]["live"] is True
+        assert health["samples"]["received"] >= health["samples"]["integrated"] > 20
+        assert health["samples"]["dropped_total"] == 0
+        with urllib.request.urlopen(url + "/docs", timeout=10) as response:
+            assert response.status == 200 and b"swagger" in response.read().lower()
+        _, openapi = get_json(url + "/openapi.json")
+        schema = openapi["paths"]["/orientation"]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+        assert schema["$ref"].endswith("OrientationModel")
+    assert health["last_sample_age_s"] < 5.0
+
+
+def test_bad_samples_are_counted_and_never_reach_the_state():
+    tracker = Tracker(SilentSource(), GyroIntegrator())
+    w = Vec3(0.0, 0.0, 1.0)
+    tracker.process(
+        [
+            Sample(0.00, w),
+            Sample(0.01, w),
+            Sample(0.02, Vec3(math.nan, 0.0, 0.0)),  # NaN gyro: dropped
+            Sample(0.02, w, acc=Vec3(math.inf, 0, 9.8)),  # acc removed, sample kept
+            Sample(0.02, w),  # repeated time: dropped
+            Sample(0.015, w),  # backwards: dropped
+            Sample(9.00, w),  # gap: one period integrated
+            Sample(9.01, w),
+        ]
+    )
+    health = tracker.health()
+    dropped = health["samples"]["dropped"]
+    assert dropped["invalid_gyro"] == 1 and dropped["repeated_time"] == 1 and dropped["backward_time"] == 1
+    assert health["samples"]["readings_removed"]["acc"] == 1
+    assert health["time_faults"]["gaps"] == 1
+    assert tracker.state.samples == 5
+    # 4 steps of 0.01 s at 1 rad/s about z: nothing of the NaN, the repeat or the 9 s gap.
+    expected = quat.from_axis_angle([0, 0, 1], 0.04)
+    assert quat.angle_between(tracker.state.q, expected) < 1e-12
+
+
+def test_source_urls():
+    assert isinstance(open_source("sim"), SimSource)
+    sim = open_source("sim:coning?rate=100&seed=4")
+    assert sim.rate_hz == 100.0 and sim.profile_name == "coning"
+    for bad, message in [
+        ("nope:x", "unknown source kind"),
+        ("sim:wobble", "unknown motion profile"),
+        ("sim?rate=fast", "not a number"),
+        ("sim?rate=-5", "rate_hz must be > 0"),
+        ("sim?colour=red", "unknown option"),
+    ]:
+        with pytest.raises(SourceUrlError, match=message):
+            open_source(bad)
+
+
+def test_imutrack_serve_command():
+    """The installed entry point's code, run as a process: serve, query, stop on SIGINT."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--port", "0"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    try:
+        line = process.stdout.readline()
+        match = re.search(r"http://127\.0\.0\.1:(\d+)", line)
+        assert match, line + process.stderr.read()
+        url = match.group(0)
+        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="first estimate")
+        assert set(body) >= {"t", "quaternion", "euler_deg", "frame", "source", "samples", "rate_hz"}
+        assert body["source"] == "sim"
+    finally:
+        process.send_signal(signal.SIGINT)
+        assert process.wait(20) == 0
+
+
+def test_serve_refuses_a_bad_source_clearly():
+    result = subprocess.run(
+        [sys.executable, "-m", "service.cli", "serve", "--source", "bogus:thing", "--port", "0"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+        timeout=60,
+    )
+    assert result.returncode == 2 and "unknown source kind" in result.stderr and "Traceback" not in result.stderr
