@@ -1,1 +1,23 @@
-"""simulator"""
+"""Simulated IMU: closed-form motion profiles -> ground truth + synthetic samples.
+
+``profiles`` gives deterministic motions (orientation and position as formulas in
+time); ``imu`` reads them through a noisy, seeded gyro/accelerometer/magnetometer.
+"""
+
+from .imu import SENSORS, ImuSpec, SimulatedImu, Truth
+from .profiles import PROFILES, Coning, ConstantRate, Profile, Sinusoid, SmoothRandom, Static, make_profile
+
+__all__ = [
+    "SENSORS",
+    "ImuSpec",
+    "SimulatedImu",
+    "Truth",
+    "PROFILES",
+    "Profile",
+    "Static",
+    "ConstantRate",
+    "Sinusoid",
+    "Coning",
+    "SmoothRandom",
+    "make_profile",
+]

@@ -1,0 +1,229 @@
+"""Motion profiles: ground-truth orientation and position as closed forms in time.
+
+A profile is a deterministic motion of the sensor. Its orientation is a formula
+evaluated at any times, never the result of a numeric integration, so it can
+serve as an exact oracle for the integrators and filters under test:
+
+* ``orientation(t)``: t (N,) s -> (N, 4) unit quaternions (w, x, y, z),
+  sensor-to-ENU (v_enu = q v_sensor q*);
+* ``position(t)``: (N, 3) sensor position in ENU, m (zeros when it does not move);
+* ``linear_acceleration(t)``: (N, 3) second derivative of ``position``, ENU, m/s^2.
+
+The defaults look like a hand-held device moving gently (tens of deg/s).
+``make_profile(name, seed, **kw)`` builds one by the names in ``PROFILES``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from orientation import quaternion as quat
+
+__all__ = [
+    "Profile",
+    "Static",
+    "ConstantRate",
+    "Sinusoid",
+    "Coning",
+    "SmoothRandom",
+    "make_profile",
+    "PROFILES",
+]
+
+TWO_PI = 2.0 * math.pi
+
+
+def _times(t) -> np.ndarray:
+    return np.asarray(t, dtype=np.float64)
+
+
+def _unit_q0(q0) -> np.ndarray:
+    return quat.identity() if q0 is None else quat.normalize(q0)
+
+
+class Profile:
+    """Base of motion profiles; subclasses define ``orientation`` and, if they move, ``position``."""
+
+    def orientation(self, t) -> np.ndarray:
+        """Sensor-to-ENU unit quaternions (N, 4) at times t (N,) s."""
+        raise NotImplementedError
+
+    def position(self, t) -> np.ndarray:
+        """Sensor position (N, 3) in ENU, m. This base profile does not translate."""
+        return np.zeros(_times(t).shape + (3,))
+
+    def linear_acceleration(self, t) -> np.ndarray:
+        """d^2 position / dt^2 (N, 3) in ENU, m/s^2 (gravity not included)."""
+        return np.zeros(_times(t).shape + (3,))
+
+
+class Static(Profile):
+    """The sensor held still at orientation q0 (identity: lying flat, x east, y north)."""
+
+    def __init__(self, q0=None) -> None:
+        self.q0 = _unit_q0(q0)
+
+    def orientation(self, t) -> np.ndarray:
+        return np.broadcast_to(self.q0, _times(t).shape + (4,)).copy()
+
+
+class ConstantRate(Profile):
+    """Constant body-frame angular rate: q(t) = q0 exp(w t / 2), w = ``rate_rad_s`` (3,) rad/s."""
+
+    def __init__(self, rate_rad_s=(0.2, -0.3, 0.5), q0=None) -> None:
+        self.rate = np.asarray(rate_rad_s, dtype=np.float64).reshape(3)
+        self.q0 = _unit_q0(q0)
+
+    def orientation(self, t) -> np.ndarray:
+        return quat.multiply(self.q0, quat.from_rotvec(_times(t)[..., None] * self.rate))
+
+    def body_rate(self, t) -> np.ndarray:
+        """The angular rate (N, 3), rad/s, sensor frame: ``rate_rad_s`` at every t."""
+        return np.broadcast_to(self.rate, _times(t).shape + (3,)).copy()
+
+
+class Sinusoid(Profile):
+    """Yaw, pitch and roll each oscillating: angle_i(t) = A_i sin(2 pi f_i t + phi_i).
+
+    q(t) = from_euler_zyx(yaw, pitch, roll) (intrinsic Z-Y'-X''). Amplitudes and
+    phases in rad, frequencies in Hz, each (3,) ordered (yaw, pitch, roll).
+    """
+
+    def __init__(
+        self,
+        amplitudes_rad=(math.radians(40.0), math.radians(15.0), math.radians(20.0)),
+        frequencies_hz=(0.2, 0.35, 0.5),
+        phases_rad=(0.0, 1.0, 2.0),
+    ) -> None:
+        self.amplitudes = np.asarray(amplitudes_rad, dtype=np.float64).reshape(3)
+        self.frequencies = np.asarray(frequencies_hz, dtype=np.float64).reshape(3)
+        self.phases = np.asarray(phases_rad, dtype=np.float64).reshape(3)
+
+    def euler_zyx(self, t) -> np.ndarray:
+        """(yaw, pitch, roll) (N, 3), rad, at times t (N,) s."""
+        return self.amplitudes * np.sin(TWO_PI * self.frequencies * _times(t)[..., None] + self.phases)
+
+    def orientation(self, t) -> np.ndarray:
+        return quat.from_euler_zyx(self.euler_zyx(t))
+
+
+class Coning(Profile):
+    """Classic coning: a rotation of fixed angle beta about an axis that turns in the x-y plane.
+
+    q(t) = q0 (cos(beta/2), sin(beta/2) cos(W t), sin(beta/2) sin(W t), 0), W = 2 pi f.
+    The body rate is W (-sin(beta) sin(W t), sin(beta) cos(W t), -(1 - cos(beta))):
+    its x and y parts average to zero over a cycle, yet the sensor drifts about z.
+    An integrator that treats rotations as commuting (summing angles) misses that
+    drift, which is why this profile exposes integration errors.
+    ``half_angle_rad``: beta, rad; ``frequency_hz``: f, cone cycles per second.
+    """
+
+    def __init__(self, half_angle_rad=math.radians(10.0), frequency_hz=0.5, q0=None) -> None:
+        if not 0.0 < half_angle_rad < math.pi:
+            raise ValueError(f"coning half-angle must be in (0, pi) rad, got {half_angle_rad!r}")
+        self.half_angle = float(half_angle_rad)
+        self.frequency = float(frequency_hz)
+        self.q0 = _unit_q0(q0)
+
+    def orientation(self, t) -> np.ndarray:
+        phase = TWO_PI * self.frequency * _times(t)
+        s = math.sin(0.5 * self.half_angle)
+        cone = np.stack(
+            (np.full_like(phase, math.cos(0.5 * self.half_angle)), s * np.cos(phase), s * np.sin(phase), np.zeros_like(phase)),
+            axis=-1,
+        )
+        return quat.multiply(self.q0, cone)
+
+    def body_rate(self, t) -> np.ndarray:
+        """The analytic angular rate (N, 3), rad/s, sensor frame, at times t (N,) s."""
+        big_w = TWO_PI * self.frequency
+        phase = big_w * _times(t)
+        sb = math.sin(self.half_angle)
+        return big_w * np.stack(
+            (-sb * np.sin(phase), sb * np.cos(phase), np.full_like(phase, math.cos(self.half_angle) - 1.0)),
+            axis=-1,
+        )
+
+
+def _sum_of_sines(t: np.ndarray, amplitudes, frequencies, phases) -> np.ndarray:
+    """sum_j a_j sin(2 pi f_j t + p_j) per axis: parameters (J, 3), t (N,) -> (N, 3)."""
+    arg = TWO_PI * frequencies * t[..., None, None] + phases  # (N, J, 3)
+    return np.sum(amplitudes * np.sin(arg), axis=-2)
+
+
+class SmoothRandom(Profile):
+    """A seeded, smooth, wandering motion that visits every attitude over time.
+
+    Yaw, pitch and roll (intrinsic Z-Y'-X'') are each a sum of ``n_terms`` random
+    sinusoids (0.05 Hz to ``max_freq_hz``, each term's peak rate a random fraction
+    of ``angular_rate_rad_s`` / sqrt(n_terms)), plus a sweep so that all attitudes
+    are reached: yaw and roll drift at a steady random rate (about
+    ``angular_rate_rad_s`` / 2) through full turns and pitch swings with amplitude
+    pi/2 at 0.02-0.05 Hz.
+
+    Position is a sum of ``n_terms`` random sinusoids per ENU axis (0.2 to 1 Hz)
+    whose acceleration amplitudes are 0.5-1 x ``accel_m_s2`` each (0 disables
+    translation); the default gives accelerations of about 1-3 m/s^2.
+    """
+
+    def __init__(
+        self,
+        seed: int = 0,
+        n_terms: int = 3,
+        angular_rate_rad_s: float = 0.6,
+        max_freq_hz: float = 0.5,
+        accel_m_s2: float = 1.0,
+    ) -> None:
+        if n_terms < 1 or not max_freq_hz > 0.05:
+            raise ValueError("SmoothRandom needs n_terms >= 1 and max_freq_hz > 0.05")
+        rng = np.random.default_rng(seed)
+        shape = (n_terms, 3)
+        freq = rng.uniform(0.05, max_freq_hz, shape)
+        peak_rate = angular_rate_rad_s / math.sqrt(n_terms) * rng.uniform(0.5, 1.0, shape)
+        self._angle_terms = (peak_rate / (TWO_PI * freq), freq, rng.uniform(0.0, TWO_PI, shape))
+        signs = rng.choice((-1.0, 1.0), 2)
+        drift = 0.5 * angular_rate_rad_s * signs * rng.uniform(0.7, 1.0, 2)
+        self._drift = np.array([drift[0], 0.0, drift[1]])  # yaw, pitch, roll
+        self._offset = np.array([rng.uniform(-math.pi, math.pi), 0.0, rng.uniform(-math.pi, math.pi)])
+        self._pitch_sweep = (rng.uniform(0.02, 0.05), rng.uniform(0.0, TWO_PI))  # Hz, rad
+        pos_freq = rng.uniform(0.2, 1.0, shape)
+        accel_amp = accel_m_s2 * rng.uniform(0.5, 1.0, shape)
+        self._position_terms = (accel_amp / (TWO_PI * pos_freq) ** 2, pos_freq, rng.uniform(0.0, TWO_PI, shape))
+
+    def euler_zyx(self, t) -> np.ndarray:
+        """(yaw, pitch, roll) (N, 3), rad, at times t (N,) s."""
+        t = _times(t)
+        f_sweep, p_sweep = self._pitch_sweep
+        ypr = self._offset + self._drift * t[..., None] + _sum_of_sines(t, *self._angle_terms)
+        ypr[..., 1] += 0.5 * math.pi * np.sin(TWO_PI * f_sweep * t + p_sweep)
+        return ypr
+
+    def orientation(self, t) -> np.ndarray:
+        return quat.from_euler_zyx(self.euler_zyx(t))
+
+    def position(self, t) -> np.ndarray:
+        return _sum_of_sines(_times(t), *self._position_terms)
+
+    def linear_acceleration(self, t) -> np.ndarray:
+        amp, freq, phase = self._position_terms
+        return _sum_of_sines(_times(t), -amp * (TWO_PI * freq) ** 2, freq, phase)
+
+
+PROFILES = ("static", "constant", "sinusoid", "coning", "random")
+
+_BY_NAME = {"static": Static, "constant": ConstantRate, "sinusoid": Sinusoid, "coning": Coning}
+
+
+def make_profile(name: str, seed: int = 0, **kw) -> Profile:
+    """The profile called ``name`` (one of PROFILES), built with keyword arguments ``kw``.
+
+    ``seed`` selects the motion of "random"; the other profiles are fixed and ignore it.
+    Raises ValueError for an unknown name.
+    """
+    if name == "random":
+        return SmoothRandom(seed=seed, **kw)
+    if name not in _BY_NAME:
+        raise ValueError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
+    return _BY_NAME[name](**kw)
