@@ -14,8 +14,8 @@ exactly, so with ``ImuSpec.ideal()``
 
     integrate_gyro(batch.gyr[1:], np.diff(batch.t), q0=truth.q[0])  ==  +-truth.q[1:]
 
-to rounding (~1e-10 rad over long runs, for any profile and any jitter, as long as
-the sensor turns less than pi between samples). That is what makes the simulator
+to rounding (below 1e-13 rad after 60 s at 200 Hz, for every profile, with or
+without jitter), as long as the sensor turns less than pi between samples. That is what makes the simulator
 a trustworthy oracle: any remaining error of an estimator is its own.
 
 The accelerometer reads the specific force in the sensor frame,
@@ -45,7 +45,9 @@ SENSORS = frozenset({"gyr", "acc", "mag"})
 # One independent random stream per noise source (the order is part of the output).
 _STREAMS = ("jitter", "gyr", "bias_walk", "acc", "mag")
 
-_NON_NEGATIVE = ("gyro_noise_density", "gyro_bias_walk", "accel_noise_density", "mag_noise", "earth_field_uT", "gravity")
+_NON_NEGATIVE = (
+    "gyro_noise_density", "gyro_bias_walk", "accel_noise_density", "mag_noise", "earth_field_uT", "gravity",
+)
 
 
 @dataclass(frozen=True)
@@ -99,7 +101,7 @@ class ImuSpec:
         return self.earth_field_uT * np.array([0.0, math.cos(dip), -math.sin(dip)])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Truth:
     """Ground truth of a batch of n samples.
 
@@ -124,12 +126,13 @@ class SimulatedImu:
     def __init__(self, profile, rate_hz: float = 200.0, spec: ImuSpec = ImuSpec(), seed: int = 0,
                  jitter_s: float = 0.0, sensors=SENSORS) -> None:
         sensors = frozenset(sensors)
+        allowed = ", ".join(sorted(SENSORS))
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
             raise ValueError(f"rate_hz must be finite and > 0, got {rate_hz!r}")
         if not (math.isfinite(jitter_s) and jitter_s >= 0.0):
             raise ValueError(f"jitter_s must be finite and >= 0, got {jitter_s!r}")
         if "gyr" not in sensors or not sensors <= SENSORS:
-            raise ValueError(f"sensors must include 'gyr' and be drawn from {sorted(SENSORS)}, got {sorted(sensors)}")
+            raise ValueError(f"sensors must include 'gyr' and come from {allowed}; got {sorted(sensors)}")
         self.profile = profile
         self.rate_hz = float(rate_hz)
         self.spec = spec
@@ -180,7 +183,8 @@ class SimulatedImu:
             acc_sigma = spec.accel_noise_density * math.sqrt(rate)
             acc = quat.rotate(to_sensor, specific_force) + acc_sigma * self._rng["acc"].standard_normal((n, 3))
         if "mag" in self.sensors:
-            mag = quat.rotate(to_sensor, spec.earth_field) + spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
+            mag_noise = spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
+            mag = quat.rotate(to_sensor, spec.earth_field) + mag_noise
 
         self._next_k += n
         self._t_prev = float(t[-1])

@@ -33,6 +33,7 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0
 
 
 def _times(t) -> np.ndarray:
@@ -130,10 +131,8 @@ class Coning(Profile):
     def orientation(self, t) -> np.ndarray:
         phase = TWO_PI * self.frequency * _times(t)
         s = math.sin(0.5 * self.half_angle)
-        cone = np.stack(
-            (np.full_like(phase, math.cos(0.5 * self.half_angle)), s * np.cos(phase), s * np.sin(phase), np.zeros_like(phase)),
-            axis=-1,
-        )
+        w = np.full_like(phase, math.cos(0.5 * self.half_angle))
+        cone = np.stack((w, s * np.cos(phase), s * np.sin(phase), np.zeros_like(phase)), axis=-1)
         return quat.multiply(self.q0, cone)
 
     def body_rate(self, t) -> np.ndarray:
@@ -159,9 +158,9 @@ class SmoothRandom(Profile):
     Yaw, pitch and roll (intrinsic Z-Y'-X'') are each a sum of ``n_terms`` random
     sinusoids (0.05 Hz to ``max_freq_hz``, each term's peak rate a random fraction
     of ``angular_rate_rad_s`` / sqrt(n_terms)), plus a sweep so that all attitudes
-    are reached: yaw and roll drift at a steady random rate (about
-    ``angular_rate_rad_s`` / 2) through full turns and pitch swings with amplitude
-    pi/2 at 0.02-0.05 Hz.
+    are reached: yaw drifts at a steady random rate (0.35-0.5 x ``angular_rate_rad_s``)
+    and roll at 0.618 times that (incommensurate, so the pair never repeats) through
+    full turns, and pitch swings with amplitude pi/2 at 0.02-0.05 Hz.
 
     Position is a sum of ``n_terms`` random sinusoids per ENU axis (0.2 to 1 Hz)
     whose acceleration amplitudes are 0.5-1 x ``accel_m_s2`` each (0 disables
@@ -183,9 +182,11 @@ class SmoothRandom(Profile):
         freq = rng.uniform(0.05, max_freq_hz, shape)
         peak_rate = angular_rate_rad_s / math.sqrt(n_terms) * rng.uniform(0.5, 1.0, shape)
         self._angle_terms = (peak_rate / (TWO_PI * freq), freq, rng.uniform(0.0, TWO_PI, shape))
-        signs = rng.choice((-1.0, 1.0), 2)
-        drift = 0.5 * angular_rate_rad_s * signs * rng.uniform(0.7, 1.0, 2)
-        self._drift = np.array([drift[0], 0.0, drift[1]])  # yaw, pitch, roll
+        yaw_drift = 0.5 * angular_rate_rad_s * rng.uniform(0.7, 1.0) * rng.choice((-1.0, 1.0))
+        # Roll turns at the golden ratio of the yaw rate (~0.618) times a random sign, so each
+        # roll cycle finds the heading at a new place and the headings fill in evenly.
+        roll_drift = yaw_drift * _GOLDEN * rng.choice((-1.0, 1.0))
+        self._drift = np.array([yaw_drift, 0.0, roll_drift])  # yaw, pitch, roll
         self._offset = np.array([rng.uniform(-math.pi, math.pi), 0.0, rng.uniform(-math.pi, math.pi)])
         self._pitch_sweep = (rng.uniform(0.02, 0.05), rng.uniform(0.0, TWO_PI))  # Hz, rad
         pos_freq = rng.uniform(0.2, 1.0, shape)
