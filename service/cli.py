@@ -8,6 +8,7 @@ Source URLs are listed in service.sources (default: the simulated IMU).
 from __future__ import annotations
 
 import argparse
+import signal
 import socket
 import sys
 
@@ -39,7 +40,13 @@ def _serve(args: argparse.Namespace) -> int:
     host, port = sock.getsockname()[:2]
     print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /orientation, /health, /docs)", flush=True)
     config = uvicorn.Config(create_app(tracker), log_level=args.log_level, access_log=False)
+    # uvicorn shuts down gracefully on SIGINT/SIGTERM and then re-raises the signal
+    # to the handlers that were there before; make those a no-op so that a requested
+    # stop ends the command with status 0 instead of a KeyboardInterrupt.
+    for stop_signal in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(stop_signal, lambda *_: None)
     uvicorn.Server(config).run(sockets=[sock])
+    print("imutrack: stopped", flush=True)
     return 0
 
 

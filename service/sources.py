@@ -20,9 +20,10 @@ class SourceUrlError(ValueError):
 
 
 def _split(url: str) -> tuple[str, str, dict[str, str]]:
-    scheme, _, rest = url.partition(":")
-    target, _, query = rest.partition("?")
-    return scheme, target, dict(parse_qsl(query, keep_blank_values=True, strict_parsing=False))
+    """"kind:target?a=1&b=2" -> ("kind", "target", {"a": "1", "b": "2"}); target and query optional."""
+    head, _, query = url.partition("?")
+    scheme, _, target = head.partition(":")
+    return scheme, target, dict(parse_qsl(query, keep_blank_values=True))
 
 
 def _number(options: dict[str, str], key: str, default: float, url: str, kind=float):

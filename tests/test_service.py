@@ -63,7 +63,7 @@ def test_served_orientation_follows_the_simulated_truth():
     for doc in (first, second):
         q = np.array([doc["quaternion"][c] for c in "wxyz"])
         assert math.isclose(np.linalg.norm(q), 1.0, abs_tol=1e-12)
-        truth = quat.multiply(quat.conjugate(source.profile.orientation(0.0)), source.profile.orientation(doc["t"]))
+        truth = quat.multiply(quat.conjugate(source.profile.orientation(np.array([0.0]))), source.profile.orientation(np.array([doc["t"]])))
         assert quat.angle_between(q, truth[0]) < 1e-9
         yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q))
         e = doc["euler_deg"]
