@@ -1,6 +1,8 @@
 """The HTTP application: FastAPI over a running Tracker.
 
+    GET /              the live page: a 3D view of the device, the numbers, the health
     GET /orientation   the latest estimate (JSON, see service.state), 503 before the first sample
+    GET /stream        the estimate as a live Server-Sent Events stream (?hz=30 caps the rate)
     GET /health        liveness, source status, sample and drop counters
     GET /docs          the OpenAPI page
 
@@ -10,10 +12,12 @@ costs one reference read and the write of ready bytes.
 
 from __future__ import annotations
 
+import asyncio
 from contextlib import asynccontextmanager
+from importlib import resources
 
-from fastapi import FastAPI
-from fastapi.responses import JSONResponse, Response
+from fastapi import FastAPI, Query
+from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
 
 from .state import EULER_CONVENTION
@@ -50,6 +54,30 @@ class OrientationModel(BaseModel):
     rate_hz: float | None = Field(description="measured sample rate, Hz")
 
 
+_PAGE = resources.files("service").joinpath("static/index.html").read_text(encoding="utf-8")
+_NO_CACHE = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+#: An SSE comment line is sent after this many seconds without an estimate, so
+#: proxies and clients can tell a quiet source from a dead connection.
+_KEEPALIVE_S = 10.0
+
+
+async def _events(tracker: Tracker, period_s: float):
+    """Yield each newly published state's ready bytes as an SSE event, checking every period_s."""
+    last = None
+    quiet = 0.0
+    while True:
+        state = tracker.state
+        if state is not None and state is not last:
+            last = state
+            quiet = 0.0
+            yield b"data: " + state.json_bytes + b"\n\n"
+        elif quiet >= _KEEPALIVE_S:
+            quiet = 0.0
+            yield b": keepalive\n\n"
+        await asyncio.sleep(period_s)
+        quiet += period_s
+
+
 def create_app(tracker: Tracker) -> FastAPI:
     """An app that starts ``tracker`` on startup and stops it on shutdown."""
 
@@ -78,6 +106,19 @@ def create_app(tracker: Tracker) -> FastAPI:
         if state is None:
             return JSONResponse({"detail": "no sample received yet", "health": "/health"}, status_code=503)
         return Response(state.json_bytes, media_type="application/json")
+
+    @app.get(
+        "/stream",
+        response_class=StreamingResponse,
+        responses={200: {"content": {"text/event-stream": {}}, "description": "one `data:` event per new estimate"}},
+    )
+    async def stream(hz: float = Query(30.0, gt=0.0, le=1000.0, description="maximum events per second")):
+        """Server-Sent Events: each new estimate as `data: <the /orientation document>`, at most ``hz`` a second."""
+        return StreamingResponse(_events(tracker, 1.0 / hz), media_type="text/event-stream", headers=_NO_CACHE)
+
+    @app.get("/", response_class=HTMLResponse, include_in_schema=False)
+    async def page() -> HTMLResponse:
+        return HTMLResponse(_PAGE)
 
     @app.get("/health")
     async def health() -> dict:

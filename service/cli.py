@@ -39,7 +39,8 @@ def _serve(args: argparse.Namespace) -> int:
         return 2
     host, port = sock.getsockname()[:2]
     print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /orientation, /health, /docs)", flush=True)
-    config = uvicorn.Config(create_app(tracker), log_level=args.log_level, access_log=False)
+    # Live streams never end by themselves: give them 2 s to go when the server stops.
+    config = uvicorn.Config(create_app(tracker), log_level=args.log_level, access_log=False, timeout_graceful_shutdown=2)
     # uvicorn shuts down gracefully on SIGINT/SIGTERM and then re-raises the signal
     # to the handlers that were there before; make those a no-op so that a requested
     # stop ends the command with status 0 instead of a KeyboardInterrupt.

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
 
 from drivers.source import Sink, Source
+from orientation.sample import Sample
 
 from .imu import ImuSpec, SimulatedImu
 from .profiles import make_profile
@@ -65,21 +67,25 @@ class SimSource(Source):
         return self.rate_hz
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
+        self.stream(lambda sample, _q: sink(sample), stop)
+
+    def stream(self, deliver: Callable[[Sample, tuple], bool], stop: threading.Event) -> None:
+        """Like run, but ``deliver(sample, q_true)`` also gets the true orientation (w, x, y, z)."""
         chunk = max(1, round(self.rate_hz * self.CHUNK_S))
         start = time.monotonic()
         t0 = None
         self._live = True
         try:
             while not stop.is_set():
-                batch, _truth = self.imu.next_batch(chunk)
-                for sample in batch.samples():
+                batch, truth = self.imu.next_batch(chunk)
+                for sample, q_true in zip(batch.samples(), truth.q.tolist()):
                     if t0 is None:
                         t0 = sample.t
                     due = start + (sample.t - t0) / self.speed
                     while (wait := due - time.monotonic()) > 0.0:
                         if stop.wait(min(wait, 0.1)):
                             return
-                    if sink(sample):
+                    if deliver(sample, q_true):
                         self.delivered += 1
                     else:
                         self.refused += 1

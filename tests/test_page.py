@@ -1,0 +1,95 @@
+"""The live page in a real headless Chromium, fed by a real server and the simulated IMU."""
+
+import json
+import math
+import urllib.request
+
+import numpy as np
+import pytest
+
+from orientation import GyroIntegrator
+from orientation import quaternion as quat
+from service.app import create_app
+from service.tracker import Tracker
+from simulator.imu import ImuSpec
+from simulator.source import SimSource
+
+from .browser import CHROMIUM, Browser
+from .serving import running_server, wait_for
+
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
+
+
+def page_value(browser, expression):
+    return browser.evaluate(expression)
+
+
+def test_page_shows_the_live_orientation(tmp_path):
+    source = SimSource("random", spec=ImuSpec.ideal(), seed=5)
+    tracker = Tracker(source, GyroIntegrator())
+    with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
+        wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.frames > 10"), what="10 streamed frames")
+        # One evaluation, so that the document and the text shown are of the same frame.
+        doc, text = page_value(
+            browser,
+            "[window.imutrack.doc, ['qw', 'qx', 'qy', 'qz', 'yaw'].map((id) => document.getElementById(id).textContent)]",
+        )
+        shown = {c: float(v) for c, v in zip("wxyz", text)}
+        # What the page shows is the streamed document, rounded for display.
+        for c in "wxyz":
+            assert math.isclose(shown[c], doc["quaternion"][c], abs_tol=5e-6)
+        q = np.array([doc["quaternion"][c] for c in "wxyz"])
+        truth = quat.multiply(quat.conjugate(source.profile.orientation(np.array([0.0]))), source.profile.orientation(np.array([doc["t"]])))
+        assert quat.angle_between(q, truth[0]) < 1e-9
+        yaw = float(text[4].rstrip("\u00b0"))
+        assert math.isclose(yaw, doc["euler_deg"]["yaw"], abs_tol=0.006)
+        # The stream keeps coming: later frames, later times.
+        first_t = doc["t"]
+        wait_for(lambda: page_value(browser, "window.imutrack.doc.t") > first_t + 0.2, what="newer frames")
+        wait_for(lambda: page_value(browser, "window.imutrack.health !== null"), what="health poll")
+        assert page_value(browser, "document.getElementById('status').textContent") == "live"
+        # The device is drawn: the canvas has pixels of the screen face's colour (#1d2b44).
+        drawn = page_value(
+            browser,
+            """(() => { const c = document.getElementById('view');
+                        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+                        let n = 0; for (let i = 0; i < d.length; i += 4)
+                          if (d[i] === 0x1d && d[i + 1] === 0x2b && d[i + 2] === 0x44) n++;
+                        const back = [0x9a, 0xa3, 0xad]; let m = 0;
+                        for (let i = 0; i < d.length; i += 4) if (d[i] === back[0] && d[i+1] === back[1] && d[i+2] === back[2]) m++;
+                        return n + m; })()""",
+        )
+        assert drawn > 1000
+        (tmp_path / "page.png").write_bytes(browser.screenshot())
+
+
+def test_page_reports_a_source_that_is_not_live():
+    from .test_service import SilentSource
+
+    tracker = Tracker(SilentSource(), GyroIntegrator())
+    with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
+        wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.health !== null"), what="health poll")
+        assert page_value(browser, "document.getElementById('status').textContent").startswith("no data")
+        assert page_value(browser, "window.imutrack.frames") == 0
+
+
+def test_stream_is_server_sent_events_of_the_orientation_document():
+    tracker = Tracker(SimSource("constant"), GyroIntegrator())
+    with running_server(create_app(tracker)) as url:
+        with urllib.request.urlopen(url + "/stream?hz=50", timeout=10) as response:
+            assert response.headers["content-type"].startswith("text/event-stream")
+            docs = []
+            while len(docs) < 5:
+                line = response.readline()
+                if line.startswith(b"data: "):
+                    docs.append(json.loads(line[6:]))
+        times = [d["t"] for d in docs]
+        assert times == sorted(times) and len(set(times)) == 5
+        for d in docs:
+            assert math.isclose(sum(d["quaternion"][c] ** 2 for c in "wxyz"), 1.0, abs_tol=1e-12)
+        for bad in ("0", "-1", "abc", "5000"):
+            try:
+                urllib.request.urlopen(url + "/stream?hz=" + bad, timeout=10)
+                raise AssertionError("accepted hz=" + bad)
+            except urllib.error.HTTPError as error:
+                assert error.code == 422
