@@ -63,6 +63,10 @@ class Tracker:
         self._last_sample_monotonic: float | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        # Held while the estimator steps, so that a command (reset, tare) from an HTTP
+        # handler runs between two batches of samples, never in the middle of one.
+        self._estimator_lock = threading.Lock()
+        self._last_sample: Sample | None = None
 
     # -- lifecycle ---------------------------------------------------------------
 
@@ -101,6 +105,17 @@ class Tracker:
 
     def process(self, samples: list[Sample]) -> None:
         """Run the estimator over samples (oldest first) and publish the result."""
+        with self._estimator_lock:
+            self._process(samples)
+
+    def command(self, action) -> None:
+        """Run ``action(estimator)`` between sample batches, then republish the state."""
+        with self._estimator_lock:
+            action(self.estimator)
+            if self._last_sample is not None:
+                self._publish(self._last_sample)
+
+    def _process(self, samples: list[Sample]) -> None:
         last = None
         for sample in samples:
             if not _finite(sample.gyr):
@@ -121,6 +136,10 @@ class Tracker:
         if last is None:
             return
         self._last_sample_monotonic = time.monotonic()
+        self._last_sample = last
+        self._publish(last)
+
+    def _publish(self, last: Sample) -> None:
         period = self.clock.period
         self.state = OrientationState.render(
             last.t,
