@@ -1,0 +1,26 @@
+"""Recorded logs: imutrack's own crash-safe CSV format, readers for public formats, open_log.
+
+Every reader returns a Recording (imutrack units and frames; see recording.py);
+``open_log(path)`` recognises the format from the content. Bad content raises
+LogFormatError naming the file and line; a missing optional package (h5py, scipy) raises
+MissingDependencyError naming the extra to install.
+"""
+
+from .capture import read_capture, register_capture_reader
+from .csvlog import CsvLogWriter, read_imutrack_csv
+from .detect import READERS, detect_format, open_log
+from .errors import LogFormatError, MissingDependencyError
+from .recording import Recording
+
+__all__ = [
+    "CsvLogWriter",
+    "LogFormatError",
+    "MissingDependencyError",
+    "READERS",
+    "Recording",
+    "detect_format",
+    "open_log",
+    "read_capture",
+    "read_imutrack_csv",
+    "register_capture_reader",
+]

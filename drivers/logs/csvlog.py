@@ -1,0 +1,310 @@
+"""imutrack's own log format: CSV with '#' metadata lines, written crash-safely.
+
+Layout (readable by numpy.loadtxt(comments='#', delimiter=','), pandas.read_csv(comment='#')
+and spreadsheets)::
+
+    # format: imutrack-log/1
+    # device: WT901
+    # protocol: witmotion
+    # rate_hz: 200
+    # frame: sensor
+    # start_time: 2026-12-12T08:00:00.000000Z
+    # time_base: source clock, seconds
+    t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,mag_x_uT,mag_y_uT,mag_z_uT
+    0.005,0.01,-0.002,0.0,0.1,0.0,9.81,20.1,5.0,-40.2
+
+Columns: time ``t_s`` (seconds, written with repr precision so a round trip is bit exact)
+or ``t_ns`` (integer nanoseconds); gyro always; acc and mag only when the source has them;
+optionally ``ref_qw,ref_qx,ref_qy,ref_qz`` (reference orientation w, x, y, z, sensor-to-earth,
+e.g. simulator truth). An empty field is a missing reading. Every row ends in a newline.
+
+Crash safety of CsvLogWriter: rows are formatted completely in memory, then written and
+fsync'ed together every ``flush_interval_s`` seconds or ``flush_rows`` rows (checked on each
+write). After kill -9 the file holds every row flushed so far plus at most one partial last
+line, which readers drop and count, and which the writer truncates when it reopens the file
+to append. ``close()`` may be called from a SIGTERM/SIGINT handler or a ``finally``, also while
+a flush is under way (it then lets that flush finish the job).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from datetime import datetime, timezone
+from typing import Callable, Iterable
+
+import numpy as np
+
+from orientation.sample import Sample, SampleBatch
+
+from .errors import LogFormatError
+from .merge import measured_rate
+from .recording import Recording
+from .table import parse_table, require_sorted
+
+__all__ = ["FORMAT", "VERSION", "CsvLogWriter", "columns_for", "read_imutrack_csv", "is_imutrack_csv"]
+
+FORMAT = "imutrack-log"
+VERSION = 1
+_SIGNATURE = f"# format: {FORMAT}/"
+_GYR = ["gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s"]
+_ACC = ["acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2"]
+_MAG = ["mag_x_uT", "mag_y_uT", "mag_z_uT"]
+_REF = ["ref_qw", "ref_qx", "ref_qy", "ref_qz"]
+_METADATA_KEYS = ("device", "protocol", "rate_hz", "frame", "start_time", "time_base")
+
+
+def columns_for(sensors: Iterable[str], *, reference: bool = False, time_unit: str = "s") -> list[str]:
+    """Header names for a source delivering ``sensors`` (a subset of "gyr", "acc", "mag")."""
+    sensors = set(sensors)
+    unknown = sensors - {"gyr", "acc", "mag"}
+    if unknown or "gyr" not in sensors:
+        raise ValueError(f"sensors must include 'gyr' and only 'gyr', 'acc', 'mag'; got {sorted(sensors)}")
+    if time_unit not in ("s", "ns"):
+        raise ValueError("time_unit must be 's' or 'ns'")
+    cols = ["t_s" if time_unit == "s" else "t_ns"] + _GYR
+    cols += _ACC if "acc" in sensors else []
+    cols += _MAG if "mag" in sensors else []
+    return cols + (_REF if reference else [])
+
+
+def _utc_now_iso() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def _fields(v, n: int) -> list[str]:
+    if v is None:
+        return [""] * n
+    return ["" if x != x else repr(float(x)) for x in v]
+
+
+class CsvLogWriter:
+    """Append Samples to an imutrack CSV log.
+
+    ``sensors``: which of "gyr", "acc", "mag" get columns. ``metadata``: optional values for
+    device, protocol, rate_hz, frame, start_time (ISO-8601 UTC; default now), time_base.
+    ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
+    An existing file is appended to if its header matches (else ValueError); a partial
+    last line in it is truncated first.
+    """
+
+    def __init__(
+        self,
+        path,
+        sensors: Iterable[str] = ("gyr", "acc", "mag"),
+        metadata: dict | None = None,
+        *,
+        reference: bool = False,
+        time_unit: str = "s",
+        flush_interval_s: float = 0.5,
+        flush_rows: int = 1000,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.path = os.fspath(path)
+        self.columns = columns_for(sensors, reference=reference, time_unit=time_unit)
+        self._has_acc = "acc_x_m_s2" in self.columns
+        self._has_mag = "mag_x_uT" in self.columns
+        self._reference = reference
+        self._ns = time_unit == "ns"
+        self.flush_interval_s = float(flush_interval_s)
+        self.flush_rows = int(flush_rows)
+        self._clock = clock
+        self._rows: list[str] = []
+        self._pending = b""
+        self._in_flush = False
+        self._close_requested = False
+        self.rows_written = 0
+        header = ",".join(self.columns) + "\n"
+        self._fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        try:
+            existing = self._truncate_partial_line()
+            if existing:
+                self._check_header(header)
+            else:
+                meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
+                meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
+                lines = [f"{_SIGNATURE}{VERSION}\n"]
+                lines += [f"# {k}: {meta[k]}\n" for k in _METADATA_KEYS if k in meta]
+                lines += [f"# {k}: {v}\n" for k, v in meta.items() if k not in _METADATA_KEYS]
+                self._pending = ("".join(lines) + header).encode()
+                self.flush()
+        except BaseException:
+            os.close(self._fd)
+            self._fd = None
+            raise
+        self._last_flush = self._clock()
+
+    def _truncate_partial_line(self) -> int:
+        """Cut an unterminated last line off an existing file; return the remaining size."""
+        size = os.fstat(self._fd).st_size
+        if size == 0:
+            return 0
+        chunk = min(size, 1 << 16)
+        tail = os.pread(self._fd, chunk, size - chunk)
+        while not tail.endswith(b"\n"):
+            cut = tail.rfind(b"\n")
+            if cut >= 0 or chunk == size:
+                keep = size - chunk + cut + 1
+                os.ftruncate(self._fd, keep)
+                os.fsync(self._fd)
+                return keep
+            chunk = min(size, chunk * 4)
+            tail = os.pread(self._fd, chunk, size - chunk)
+        return size
+
+    def _check_header(self, header: str) -> None:
+        head = os.pread(self._fd, 1 << 16, 0).decode("utf-8", "replace")
+        lines = head.split("\n")
+        if not lines[0].startswith(_SIGNATURE):
+            raise ValueError(f"{self.path}: exists and is not an imutrack log; not appending")
+        found = next((ln for ln in lines if ln and not ln.startswith("#")), None)
+        if found is not None and found + "\n" != header:
+            raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
+        if found is None:
+            self._pending = header.encode()
+
+    @property
+    def closed(self) -> bool:
+        return self._fd is None
+
+    def write(self, sample: Sample, reference=None) -> None:
+        """Buffer one sample (and its reference quaternion w, x, y, z, if the log has ref columns)."""
+        if self._fd is None:
+            raise ValueError("write to a closed CsvLogWriter")
+        t = str(int(round(sample.t * 1e9))) if self._ns else repr(float(sample.t))
+        parts = [t] + _fields(sample.gyr, 3)
+        if self._has_acc:
+            parts += _fields(sample.acc, 3)
+        if self._has_mag:
+            parts += _fields(sample.mag, 3)
+        if self._reference:
+            parts += _fields(reference, 4)
+        self._rows.append(",".join(parts) + "\n")  # one append: the buffer only ever holds whole rows
+        self.rows_written += 1
+        if len(self._rows) >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
+            self.flush()
+
+    def write_batch(self, batch: SampleBatch, reference: np.ndarray | None = None) -> None:
+        """Buffer every row of a batch (reference: (N, 4) or None)."""
+        refs = reference.tolist() if reference is not None else [None] * len(batch)
+        for sample, ref in zip(batch.samples(), refs):
+            self.write(sample, ref)
+
+    def flush(self) -> None:
+        """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once."""
+        if self._fd is None or self._in_flush:
+            return
+        self._in_flush = True
+        try:
+            if self._rows:
+                rows = self._rows
+                self._rows = []
+                self._pending += "".join(rows).encode()
+            while self._pending:
+                n = os.write(self._fd, self._pending)
+                self._pending = self._pending[n:]
+            os.fsync(self._fd)
+            self._last_flush = self._clock()
+        finally:
+            self._in_flush = False
+            if self._close_requested:
+                self.close()
+
+    def close(self) -> None:
+        """Flush and close; idempotent, safe from a signal handler or finally block."""
+        if self._fd is None:
+            return
+        if self._in_flush:
+            self._close_requested = True
+            return
+        try:
+            self.flush()
+        finally:
+            fd, self._fd = self._fd, None
+            if fd is not None:
+                os.close(fd)
+
+    def __enter__(self) -> "CsvLogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def is_imutrack_csv(head: str) -> bool:
+    """Whether text starting with ``head`` is an imutrack log."""
+    return head.lstrip("\ufeff").startswith(_SIGNATURE)
+
+
+def _metadata(lines: list[str], name: str) -> dict:
+    meta: dict = {}
+    for line in lines:
+        key, sep, value = line[1:].partition(":")
+        if sep:
+            meta[key.strip()] = value.strip()
+    fmt = meta.pop("format", "")
+    if not fmt.startswith(f"{FORMAT}/"):
+        raise LogFormatError(name, f"not an imutrack log (first line must start with '{_SIGNATURE}')", 1)
+    try:
+        meta["version"] = int(fmt.split("/", 1)[1])
+    except ValueError:
+        raise LogFormatError(name, f"bad format version in '{fmt}'", 1) from None
+    if meta["version"] > VERSION:
+        raise LogFormatError(name, f"format version {meta['version']} is newer than this reader ({VERSION})", 1)
+    if "rate_hz" in meta:
+        try:
+            meta["rate_hz"] = float(meta["rate_hz"])
+        except ValueError:
+            raise LogFormatError(name, f"rate_hz '{meta['rate_hz']}' is not a number") from None
+    return meta
+
+
+def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
+    """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder)."""
+    name = os.fspath(path)
+    try:
+        with open(name, "rb") as f:
+            text = f.read().decode("utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise LogFormatError(name, f"cannot read ({exc})") from None
+    table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
+    meta = _metadata(table.metadata_lines, name)
+    header = table.header
+    if "t_s" in header:
+        t = table.floats(table.column("t_s"), allow_empty=False)
+        time_col = "t_s"
+    elif "t_ns" in header:
+        ns = table.ints(table.column("t_ns"))
+        t = (ns - ns[0]).astype(np.float64) * 1e-9 if len(ns) else np.zeros(0)
+        meta["t0_ns"] = int(ns[0]) if len(ns) else None
+        time_col = "t_ns"
+    else:
+        raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
+    order = require_sorted(table, t, time_col, sort)
+    if order is not None:
+        table, t = table.take(order), t[order]
+        meta.setdefault("notes", []).append("rows reordered by time (sort=True)")
+
+    def group(cols, required=False):
+        present = [c in header for c in cols]
+        if not any(present) and not required:
+            return None
+        missing = [c for c, p in zip(cols, present) if not p]
+        if missing:
+            raise LogFormatError(name, f"missing column(s) {', '.join(missing)}")
+        return table.vectors([header.index(c) for c in cols], allow_empty=not required)
+
+    gyr = group(_GYR, required=True)
+    batch = SampleBatch(t, gyr, group(_ACC), group(_MAG))
+    ref = group(_REF)
+    meta.update(path=name, skipped_rows=table.skipped, format="imutrack-csv")
+    meta.setdefault("device", "")
+    meta.setdefault("frame", "sensor")
+    meta.setdefault("notes", [])
+    if "rate_hz" not in meta:
+        meta["rate_hz"] = measured_rate(t)
+    if ref is not None:
+        meta.setdefault("reference_frame", "ENU")
+    if table.skipped:
+        meta["notes"].append(f"dropped {table.skipped} partial last row")
+    return Recording(batch, ref, None, meta, "imutrack-csv")

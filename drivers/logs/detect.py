@@ -1,0 +1,103 @@
+"""open_log: recognise a log's format from its content and read it.
+
+Recognition looks at content, not names alone: the HDF5 / MAT-file magic bytes, the first
+line of a text file (imutrack's ``# format: imutrack-log/``, EuRoC's ``#timestamp`` with
+``w_RS_S_x``, Sensor Logger's ``time,seconds_elapsed``, x-IMU3's ``Timestamp (us)`` with
+``Gyroscope X``, phyphox's ``Time (s)`` with sensor columns), and for folders and zips the
+member files (and their headers). A Sensor Logger or x-IMU3 CSV given on its own is read
+with the rest of its folder.
+"""
+
+from __future__ import annotations
+
+import inspect
+from pathlib import Path
+
+from .broad import HDF5_MAGIC, MAT5_MAGIC, read_broad
+from .bundle import Bundle
+from .capture import read_capture
+from .csvlog import is_imutrack_csv, read_imutrack_csv
+from .errors import LogFormatError
+from .euroc import find_euroc_imu, is_euroc_header, read_euroc
+from .phyphox import is_phyphox_bundle, is_phyphox_header, read_phyphox
+from .recording import Recording
+from .sensorlogger import is_sensorlogger_bundle, is_sensorlogger_header, read_sensorlogger
+from .xio import is_xio_header, read_xio
+
+__all__ = ["open_log", "detect_format", "READERS"]
+
+READERS = {
+    "imutrack-csv": read_imutrack_csv,
+    "broad": read_broad,
+    "euroc": read_euroc,
+    "sensorlogger": read_sensorlogger,
+    "phyphox": read_phyphox,
+    "xio": read_xio,
+}
+
+
+def _head(path: Path) -> bytes:
+    try:
+        with open(path, "rb") as f:
+            return f.read(4096)
+    except OSError as exc:
+        raise LogFormatError(path, f"cannot read ({exc})") from None
+
+
+def detect_format(path) -> tuple[str, Path]:
+    """(format name, path to give its reader) for a file, folder or zip; LogFormatError if unknown."""
+    p = Path(path)
+    if not p.exists():
+        raise LogFormatError(p, "no such file or folder")
+    if p.is_file():
+        head = _head(p)
+        if head.startswith(HDF5_MAGIC) or head.startswith(MAT5_MAGIC):
+            return "broad", p
+        if not head.startswith(b"PK\x03\x04"):
+            text = head.decode("utf-8", "replace")
+            if is_imutrack_csv(text):
+                return "imutrack-csv", p
+            if is_euroc_header(text):
+                return "euroc", p
+            if is_sensorlogger_header(text):
+                return "sensorlogger", p.parent
+            if is_xio_header(text):
+                return "xio", p.parent
+            if is_phyphox_header(text):
+                return "phyphox", p
+            first = text.split("\n", 1)[0][:120]
+            raise LogFormatError(p, f"unrecognised log format (first line: {first!r})", 1)
+    elif find_euroc_imu(p) is not None:
+        return "euroc", p
+    bundle = Bundle(p)
+    if is_sensorlogger_bundle(bundle):
+        return "sensorlogger", p
+    inertial = bundle.find("Inertial.csv")
+    if inertial is not None and is_xio_header(bundle.read_text(inertial)[:500]):
+        return "xio", p
+    if is_phyphox_bundle(bundle):
+        return "phyphox", p
+    raise LogFormatError(p, f"unrecognised export: no known sensor files among {bundle.members[:10]}")
+
+
+def open_log(path, *, format: str | None = None, protocol: str | None = None, **options) -> Recording:
+    """Read any supported log into a Recording.
+
+    ``format`` forces a reader (a key of READERS); ``protocol`` reads a raw serial capture
+    through the reader registered for that protocol (see capture.py). Other options go to
+    the reader (e.g. ``sort=True``, ``standardised=True`` for Sensor Logger).
+    """
+    if protocol is not None:
+        return read_capture(path, protocol, **options)
+    if format is not None:
+        if format not in READERS:
+            raise ValueError(f"unknown log format '{format}' (known: {', '.join(READERS)})")
+        name, target = format, Path(path)
+    else:
+        name, target = detect_format(path)
+    reader = READERS[name]
+    try:
+        inspect.signature(reader).bind(target, **options)
+    except TypeError as exc:
+        raise ValueError(f"the {name} reader does not take these options: {exc}") from None
+    return reader(target, **options)

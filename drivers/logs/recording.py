@@ -1,0 +1,52 @@
+"""Recording: what every log reader returns."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orientation.sample import SampleBatch
+
+__all__ = ["Recording"]
+
+
+@dataclass
+class Recording:
+    """A recorded log, converted to imutrack units and frames.
+
+    * ``batch``: the samples (t s, gyr rad/s, acc m/s^2 specific force, mag uT; sensor frame).
+    * ``reference``: (N, 4) reference orientation (w, x, y, z), sensor-to-earth, one row per
+      batch row, NaN where unknown; None when the log has none. Its earth frame is
+      ``metadata["reference_frame"]`` (ENU unless stated otherwise).
+    * ``reference_valid``: (N,) bool, rows where the reference counts (e.g. BROAD ``movement``),
+      or None.
+    * ``metadata``: at least ``format``, ``path``, ``device``, ``rate_hz`` (nominal if the log states
+      it, else the median measured rate), ``frame`` (sensor frame), ``notes`` (list of str: what the
+      reader converted, skipped or assumed), ``skipped_rows`` (truncated rows dropped).
+    * ``format``: the format name, e.g. "imutrack-csv", "broad", "euroc", "sensorlogger",
+      "phyphox", "xio".
+    """
+
+    batch: SampleBatch
+    reference: np.ndarray | None = None
+    reference_valid: np.ndarray | None = None
+    metadata: dict = field(default_factory=dict)
+    format: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.batch)
+        if self.reference is not None:
+            self.reference = np.ascontiguousarray(self.reference, dtype=np.float64)
+            if self.reference.shape != (n, 4):
+                raise ValueError(f"reference has shape {self.reference.shape}, expected {(n, 4)}")
+        if self.reference_valid is not None:
+            self.reference_valid = np.asarray(self.reference_valid, dtype=bool).reshape(-1)
+            if self.reference_valid.shape != (n,):
+                raise ValueError(f"reference_valid has shape {self.reference_valid.shape}, expected {(n,)}")
+        self.metadata.setdefault("format", self.format)
+        self.metadata.setdefault("notes", [])
+        self.metadata.setdefault("skipped_rows", 0)
+
+    def __len__(self) -> int:
+        return len(self.batch)

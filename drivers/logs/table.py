@@ -1,0 +1,215 @@
+"""Delimited text tables (CSV and its dialects) with errors that name file and line.
+
+One parser serves every text format: a header row naming the columns, then data rows.
+It recognises the separator (comma, tab, semicolon) from the header and a decimal comma
+from the data, returns the cells as strings, and converts a column to numbers on request.
+
+Bad content is reported, never guessed at: a row with the wrong number of fields, or a
+number column holding text, raises LogFormatError naming ``file:line``. The one exception
+is the LAST row: a crash leaves a partial last line, so a last row that is short, does not
+parse, or (with ``strict_last_line``) lacks its newline is dropped and counted in
+``Table.skipped``.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import LogFormatError
+
+__all__ = ["Table", "parse_table", "require_sorted"]
+
+
+@dataclass
+class Table:
+    """Header names, (N, C) string cells, and the 1-based file line of each row."""
+
+    name: str
+    header: list[str]
+    cells: np.ndarray
+    lines: np.ndarray
+    decimal: str
+    metadata_lines: list[str]
+    skipped: int
+
+    def __len__(self) -> int:
+        return len(self.cells)
+
+    def column(self, name: str) -> int:
+        """Index of the column named exactly ``name``; LogFormatError if absent."""
+        try:
+            return self.header.index(name)
+        except ValueError:
+            raise LogFormatError(self.name, f"missing column '{name}' (columns: {', '.join(self.header)})") from None
+
+    def text(self, j: int) -> np.ndarray:
+        """Column j as stripped strings (N,)."""
+        return np.char.strip(self.cells[:, j]) if len(self) else np.zeros(0, dtype=str)
+
+    def floats(self, j: int, *, allow_empty: bool = True) -> np.ndarray:
+        """Column j as float64 (N,); an empty field is NaN when allowed, else an error.
+
+        Text, and non-finite literals such as 'nan' or 'inf', are errors naming the line.
+        """
+        cells = self.text(j)
+        if self.decimal == ",":
+            cells = np.char.replace(cells, ",", ".")
+        empty = cells == ""
+        if empty.any() and not allow_empty:
+            self._fail(j, int(np.argmax(empty)), "empty field")
+        try:
+            values = np.where(empty, "nan", cells).astype(np.float64)
+        except ValueError:
+            self._fail(j, _first_unparsable(cells, float), "is not a number")
+        bad = ~np.isfinite(values) & ~empty
+        if bad.any():
+            self._fail(j, int(np.argmax(bad)), "is not a finite number")
+        return values
+
+    def ints(self, j: int) -> np.ndarray:
+        """Column j as int64 (N,) (e.g. nanosecond timestamps, which float64 cannot hold exactly)."""
+        cells = self.text(j)
+        if (cells == "").any():
+            self._fail(j, int(np.argmax(cells == "")), "empty field")
+        try:
+            return cells.astype(np.int64)
+        except (ValueError, OverflowError):
+            self._fail(j, _first_unparsable(cells, int), "is not an integer")
+
+    def vectors(self, columns: list[int], *, allow_empty: bool = True) -> np.ndarray:
+        """Several columns as an (N, len(columns)) float64 array."""
+        out = np.empty((len(self), len(columns)))
+        for k, j in enumerate(columns):
+            out[:, k] = self.floats(j, allow_empty=allow_empty)
+        return out
+
+    def take(self, rows: np.ndarray) -> "Table":
+        """A table of the given rows (index array or mask), e.g. after sorting."""
+        return Table(self.name, self.header, self.cells[rows], self.lines[rows], self.decimal, self.metadata_lines, self.skipped)
+
+    def _fail(self, j: int, row: int, problem: str):
+        value = str(self.cells[row, j]).strip()
+        raise LogFormatError(self.name, f"column '{self.header[j]}': '{value}' {problem}", int(self.lines[row]))
+
+
+def _first_unparsable(cells: np.ndarray, kind) -> int:
+    for k, c in enumerate(cells.tolist()):
+        try:
+            kind(c)
+        except ValueError:
+            return k
+    return 0
+
+
+def _sniff_separator(header: str) -> str:
+    for sep in ("\t", ";"):
+        if sep in header:
+            return sep
+    return ","
+
+
+def _numeric(field: str) -> bool:
+    field = field.strip()
+    if not field:
+        return True
+    try:
+        float(field.replace(",", "."))
+        return True
+    except ValueError:
+        return False
+
+
+def parse_table(
+    text: str,
+    name: str,
+    *,
+    metadata_prefix: str | None = None,
+    strict_last_line: bool = False,
+    numeric: bool = True,
+) -> Table:
+    """Parse delimited text into a Table.
+
+    ``metadata_prefix``: lines starting with it before the header are returned in
+    ``metadata_lines`` (and skipped after it). A leading '#' on the header itself (EuRoC's
+    ``#timestamp [ns]``) is stripped from the first column name. Blank lines are skipped.
+    ``numeric``: the data is all numbers, so a last row that does not parse is a truncated one.
+    ``strict_last_line``: a last line without a newline is partial (a writer that always ends
+    rows with one crashed mid-row) and is dropped.
+    """
+    text = text.lstrip("\ufeff")
+    raw = text.split("\n")
+    complete_last = text.endswith("\n")
+    if complete_last:
+        raw.pop()
+    metadata: list[str] = []
+    header_at = None
+    for k, line in enumerate(raw):
+        line = line.rstrip("\r")
+        if not line.strip():
+            continue
+        if metadata_prefix is not None and line.startswith(metadata_prefix):
+            metadata.append(line)
+            continue
+        header_at = k
+        break
+    if header_at is None:
+        raise LogFormatError(name, "no header row")
+    header_line = raw[header_at].rstrip("\r")
+    sep = _sniff_separator(header_line)
+    header = [h.strip() for h in next(csv.reader([header_line], delimiter=sep))]
+    header[0] = header[0].lstrip("#").strip()
+    ncols = len(header)
+
+    numbers = []
+    rows = []
+    for k in range(header_at + 1, len(raw)):
+        line = raw[k].rstrip("\r")
+        if not line.strip() or (metadata_prefix is not None and line.startswith(metadata_prefix)):
+            continue
+        numbers.append(k + 1)
+        rows.append(line)
+    fields = list(csv.reader(rows, delimiter=sep))
+    skipped = 0
+    if fields:
+        last = fields[-1]
+        if last and last[-1] == "" and len(last) == ncols + 1:
+            last.pop()
+        partial = (
+            len(last) < ncols
+            or (strict_last_line and not complete_last)
+            or (numeric and not complete_last and not all(_numeric(f) for f in last))
+        )
+        if partial:
+            fields.pop()
+            numbers.pop()
+            skipped = 1
+    for k, row in enumerate(fields):
+        if len(row) == ncols + 1 and row[-1] == "":
+            row.pop()  # a trailing separator
+        if len(row) != ncols:
+            raise LogFormatError(name, f"expected {ncols} fields, found {len(row)}", numbers[k])
+    cells = np.array(fields, dtype=str).reshape(len(fields), ncols)
+    decimal = "."
+    if sep != "," and len(cells) and np.char.find(cells[: min(len(cells), 50)], ",").max() >= 0:
+        decimal = ","
+    return Table(name, header, cells, np.array(numbers, dtype=np.int64), decimal, metadata, skipped)
+
+
+def require_sorted(table: Table, t: np.ndarray, column: str, sort: bool) -> np.ndarray | None:
+    """Check that times ``t`` (one per table row) never decrease.
+
+    Returns None when sorted. With ``sort=True`` an unsorted column gives the stable sorting
+    permutation instead; otherwise LogFormatError names the first line that goes backwards.
+    """
+    back = np.flatnonzero(np.diff(t) < 0)
+    if back.size == 0:
+        return None
+    if sort:
+        return np.argsort(t, kind="stable")
+    k = int(back[0]) + 1
+    raise LogFormatError(
+        table.name, f"time in column '{column}' goes backwards ({t[k]} after {t[k - 1]}); open with sort=True to reorder", int(table.lines[k])
+    )

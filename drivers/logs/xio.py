@@ -1,0 +1,122 @@
+"""x-io x-IMU3 GUI CSV exports: a folder (or zip) with Inertial.csv, Magnetometer.csv, Quaternion.csv.
+
+* ``Inertial.csv``: ``Timestamp (us),Gyroscope X (deg/s),...,Accelerometer X (g),...``:
+  deg/s -> rad/s, g -> m/s^2 (x 9.80665; specific force, +1 g up at rest).
+* ``Magnetometer.csv``: ``Timestamp (us)`` and X, Y, Z with the unit in brackets. uT, Gauss
+  (x 100) and mT (x 1000) are converted; the x-IMU3's own unit ``a.u.`` (arbitrary, about
+  1 = the local field after calibration) cannot be, so it is kept as is and a note says so:
+  fine for the field's direction, not its magnitude.
+* ``Quaternion.csv``: ``Timestamp (us),W,X,Y,Z``: the device's own AHRS output, sensor to the
+  AHRS earth frame (NWU unless the device is configured otherwise), kept as the reference
+  without frame conversion (``metadata["reference_frame"]`` says so).
+
+Columns are matched by name and unit, ignoring case; the gyroscope's instants are the
+timeline. t = (timestamp - first gyro timestamp) * 1e-6 s.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from orientation.sample import SampleBatch
+
+from .bundle import Bundle
+from .errors import LogFormatError
+from .merge import interpolate_linear, interpolate_slerp, measured_rate
+from .recording import Recording
+from .table import Table, parse_table, require_sorted
+
+__all__ = ["read_xio", "is_xio_header"]
+
+G = 9.80665
+_NAME = re.compile(r"^(?:(gyroscope|accelerometer|magnetometer)\s+)?([wxyz])\s*(?:\((.+)\))?$", re.IGNORECASE)
+_SCALES = {
+    "gyroscope": {"deg/s": math.pi / 180.0, "rad/s": 1.0},
+    "accelerometer": {"g": G, "m/s^2": 1.0},
+    "magnetometer": {"ut": 1.0, "µt": 1.0, "gauss": 100.0, "g": 100.0, "mt": 1000.0, "a.u.": 1.0},
+    "quaternion": {"": 1.0},
+}
+
+
+def is_xio_header(head: str) -> bool:
+    first = head.lstrip("\ufeff").split("\n", 1)[0].lower()
+    return first.startswith("timestamp (us)") and "gyroscope x" in first
+
+
+def _columns(table: Table, kind: str, axes: str) -> tuple[list[int], float, str]:
+    """Indices of the ``axes`` columns of sensor ``kind`` in table, the scale to imutrack units, the unit."""
+    found: dict[str, tuple[int, str]] = {}
+    for j, name in enumerate(table.header):
+        m = _NAME.match(name.strip())
+        if m and (m.group(1) or kind).lower() == kind:
+            found[m.group(2).lower()] = (j, (m.group(3) or "").strip())
+    missing = [a for a in axes if a not in found]
+    if missing:
+        raise LogFormatError(table.name, f"missing {kind} column(s) {', '.join(a.upper() for a in missing)}")
+    units = {found[a][1] for a in axes}
+    if len(units) != 1:
+        raise LogFormatError(table.name, f"{kind}: mixed units {sorted(units)}")
+    unit = units.pop()
+    scale = _SCALES[kind].get(unit.lower())
+    if scale is None:
+        raise LogFormatError(table.name, f"{kind}: unknown unit '{unit}'")
+    return [found[a][0] for a in axes], scale, unit
+
+
+def _timed(bundle: Bundle, member: str, sort: bool) -> tuple[Table, np.ndarray]:
+    table = parse_table(bundle.read_text(member), bundle.label(member))
+    us = table.ints(table.column("Timestamp (us)"))
+    order = require_sorted(table, us, "Timestamp (us)", sort)
+    if order is not None:
+        table, us = table.take(order), us[order]
+    return table, us
+
+
+def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording:
+    """Read an x-IMU3 GUI export (folder or zip; or its Inertial.csv's folder)."""
+    bundle = Bundle(path)
+    inertial = bundle.find("Inertial.csv")
+    if inertial is None:
+        raise LogFormatError(path, "no Inertial.csv in the export")
+    table, us = _timed(bundle, inertial, sort)
+    if len(table) == 0:
+        raise LogFormatError(bundle.label(inertial), "no data rows")
+    us0 = int(us[0])
+    t = (us - us0).astype(np.float64) * 1e-6
+    cols, scale, _ = _columns(table, "gyroscope", "xyz")
+    gyr = table.vectors(cols, allow_empty=False) * scale
+    cols, scale, _ = _columns(table, "accelerometer", "xyz")
+    acc = table.vectors(cols, allow_empty=False) * scale
+    notes = []
+    skipped = table.skipped
+    mag = reference = None
+    member = bundle.find("Magnetometer.csv")
+    if member is not None:
+        mtable, mus = _timed(bundle, member, sort)
+        cols, scale, unit = _columns(mtable, "magnetometer", "xyz")
+        mag = interpolate_linear(t, (mus - us0) * 1e-6, mtable.vectors(cols, allow_empty=False) * scale, gap_periods=gap_periods)
+        skipped += mtable.skipped
+        if unit.lower() == "a.u.":
+            notes.append("magnetometer in the x-IMU3's arbitrary units (a.u.), not uT: direction only")
+    member = bundle.find("Quaternion.csv")
+    if member is not None:
+        qtable, qus = _timed(bundle, member, sort)
+        cols, _, _ = _columns(qtable, "quaternion", "wxyz")
+        reference = interpolate_slerp(t, (qus - us0) * 1e-6, qtable.vectors(cols, allow_empty=False), gap_periods=gap_periods)
+        skipped += qtable.skipped
+    meta = {
+        "format": "xio",
+        "path": str(path),
+        "device": "x-IMU3",
+        "rate_hz": measured_rate(t),
+        "frame": "sensor",
+        "t0_us": us0,
+        "notes": notes,
+        "skipped_rows": skipped,
+    }
+    if reference is not None:
+        meta["reference_frame"] = "x-IMU3 AHRS earth frame (NWU by default; not converted)"
+    return Recording(SampleBatch(t, gyr, acc, mag), reference, None, meta, "xio")
