@@ -275,7 +275,7 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
         time_col = "t_s"
     elif "t_ns" in header:
         ns = table.ints(table.column("t_ns"))
-        t = (ns - ns[0]).astype(np.float64) * 1e-9 if len(ns) else np.zeros(0)
+        t = (ns - ns[0]).astype(np.float64) / 1e9 if len(ns) else np.zeros(0)
         meta["t0_ns"] = int(ns[0]) if len(ns) else None
         time_col = "t_ns"
     else:

@@ -5,7 +5,7 @@ specific force). Ground truth (``../state_groundtruth_estimate0/data.csv`` for E
 ``../mocap0/data.csv`` for TUM-VI): ``q_RS_w, q_RS_x, q_RS_y, q_RS_z`` = sensor-to-reference,
 w first, slerped onto the IMU instants (NaN outside its span or across gaps over 2 periods).
 The reference frame R is the motion-capture world frame (z up, heading arbitrary), not ENU.
-Timestamps are integer ns; t = (ns - ns_0) * 1e-9 with ns_0 the first IMU timestamp.
+Timestamps are integer ns; t = (ns - ns_0) / 1e9 with ns_0 the first IMU timestamp.
 Columns are found by name (the part before ``[unit]``), so their order does not matter.
 """
 
@@ -71,7 +71,7 @@ def read_euroc(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recordi
     if len(imu) == 0:
         raise LogFormatError(imu_path, "no data rows")
     ns0 = int(ns[0])
-    t = (ns - ns0).astype(np.float64) * 1e-9
+    t = (ns - ns0).astype(np.float64) / 1e9
     gyr = imu.vectors([imu.column(c) for c in _GYR], allow_empty=False)
     acc = imu.vectors([imu.column(c) for c in _ACC]) if _ACC[0] in imu.header else None
     notes = []
@@ -83,7 +83,7 @@ def read_euroc(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recordi
         if truth_path.is_file():
             truth, truth_ns = _timestamps(_read(truth_path), sort)
             q = truth.vectors([truth.column(c) for c in _QUAT], allow_empty=False)
-            t_truth = (truth_ns - ns0).astype(np.float64) * 1e-9
+            t_truth = (truth_ns - ns0).astype(np.float64) / 1e9
             reference = interpolate_slerp(t, t_truth, q, gap_periods=gap_periods)
             frame = f"{folder} world frame R (z up, heading arbitrary; not ENU)"
             notes.append(f"reference from {folder}/data.csv, slerped onto IMU times")

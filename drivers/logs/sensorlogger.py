@@ -20,7 +20,7 @@ and still reads +9.81 on z). On iOS, with the app's "Standardise Units & Frames"
 the reader negates them; pass ``standardised=True`` for a recording made with the option on.
 The iOS Orientation quaternion's earth frame is Apple's (heading from true north), not
 verified to be ENU: it is returned as is and ``metadata["reference_frame"]`` says so.
-Time: t = (time - time of the first gyro row) * 1e-9 s; ``metadata["t0_ns"]`` keeps the epoch.
+Time: t = (time - time of the first gyro row) / 1e9 s; ``metadata["t0_ns"]`` keeps the epoch.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ class _Stream:
         self.skipped = table.skipped
 
     def times(self, ns0: int) -> np.ndarray:
-        return (self.ns - ns0).astype(np.float64) * 1e-9
+        return (self.ns - ns0).astype(np.float64) / 1e9
 
 
 def _platform(bundle: Bundle) -> tuple[str, str]:

@@ -11,7 +11,7 @@
   without frame conversion (``metadata["reference_frame"]`` says so).
 
 Columns are matched by name and unit, ignoring case; the gyroscope's instants are the
-timeline. t = (timestamp - first gyro timestamp) * 1e-6 s.
+timeline. t = (timestamp - first gyro timestamp) / 1e6 s.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     if len(table) == 0:
         raise LogFormatError(bundle.label(inertial), "no data rows")
     us0 = int(us[0])
-    t = (us - us0).astype(np.float64) * 1e-6
+    t = (us - us0).astype(np.float64) / 1e6
     cols, scale, _ = _columns(table, "gyroscope", "xyz")
     gyr = table.vectors(cols, allow_empty=False) * scale
     cols, scale, _ = _columns(table, "accelerometer", "xyz")
@@ -97,7 +97,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     if member is not None:
         mtable, mus = _timed(bundle, member, sort)
         cols, scale, unit = _columns(mtable, "magnetometer", "xyz")
-        mag = interpolate_linear(t, (mus - us0) * 1e-6, mtable.vectors(cols, allow_empty=False) * scale, gap_periods=gap_periods)
+        mag = interpolate_linear(t, (mus - us0) / 1e6, mtable.vectors(cols, allow_empty=False) * scale, gap_periods=gap_periods)
         skipped += mtable.skipped
         if unit.lower() == "a.u.":
             notes.append("magnetometer in the x-IMU3's arbitrary units (a.u.), not uT: direction only")
@@ -105,7 +105,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     if member is not None:
         qtable, qus = _timed(bundle, member, sort)
         cols, _, _ = _columns(qtable, "quaternion", "wxyz")
-        reference = interpolate_slerp(t, (qus - us0) * 1e-6, qtable.vectors(cols, allow_empty=False), gap_periods=gap_periods)
+        reference = interpolate_slerp(t, (qus - us0) / 1e6, qtable.vectors(cols, allow_empty=False), gap_periods=gap_periods)
         skipped += qtable.skipped
     meta = {
         "format": "xio",
