@@ -10,10 +10,12 @@ and spreadsheets)::
     # frame: sensor
     # start_time: 2026-12-12T08:00:00.000000Z
     # time_base: source clock, seconds
+    # notes:
     t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,mag_x_uT,mag_y_uT,mag_z_uT
     0.005,0.01,-0.002,0.0,0.1,0.0,9.81,20.1,5.0,-40.2
 
-Columns: time ``t_s`` (seconds, written with repr precision so a round trip is bit exact)
+The eight metadata lines are always present (a value may be empty), so the header is
+always line 9. Columns: time ``t_s`` (seconds, written with repr precision so a round trip is bit exact)
 or ``t_ns`` (integer nanoseconds); gyro always; acc and mag only when the source has them;
 optionally ``ref_qw,ref_qx,ref_qy,ref_qz`` (reference orientation w, x, y, z, sensor-to-earth,
 e.g. simulator truth). An empty field is a missing reading. Every row ends in a newline.
@@ -42,7 +44,7 @@ from .merge import measured_rate
 from .recording import Recording
 from .table import parse_table, require_sorted
 
-__all__ = ["FORMAT", "VERSION", "CsvLogWriter", "columns_for", "read_imutrack_csv", "is_imutrack_csv"]
+__all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv", "is_imutrack_csv"]
 
 FORMAT = "imutrack-log"
 VERSION = 1
@@ -51,7 +53,11 @@ _GYR = ["gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s"]
 _ACC = ["acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2"]
 _MAG = ["mag_x_uT", "mag_y_uT", "mag_z_uT"]
 _REF = ["ref_qw", "ref_qx", "ref_qy", "ref_qz"]
-_METADATA_KEYS = ("device", "protocol", "rate_hz", "frame", "start_time", "time_base")
+_METADATA_KEYS = ("device", "protocol", "rate_hz", "frame", "start_time", "time_base", "notes")
+#: Lines before the header row, always the same: numpy.loadtxt(path, delimiter=",", skiprows=HEADER_LINE)
+#: reads the numbers of a log without missing readings; genfromtxt(skip_header=METADATA_LINES, names=True) any log.
+METADATA_LINES = 1 + len(_METADATA_KEYS)
+HEADER_LINE = METADATA_LINES + 1
 
 
 def columns_for(sensors: Iterable[str], *, reference: bool = False, time_unit: str = "s") -> list[str]:
@@ -70,6 +76,10 @@ def columns_for(sensors: Iterable[str], *, reference: bool = False, time_unit: s
 
 def _utc_now_iso() -> str:
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def _one_line(value) -> str:
+    return " ".join(str(value).split())
 
 
 def _fields(v, n: int) -> list[str]:
@@ -122,10 +132,12 @@ class CsvLogWriter:
                 self._check_header(header)
             else:
                 meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
+                unknown = set(metadata or {}) - set(_METADATA_KEYS)
+                if unknown:
+                    raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(_METADATA_KEYS)})")
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
-                lines += [f"# {k}: {meta[k]}\n" for k in _METADATA_KEYS if k in meta]
-                lines += [f"# {k}: {v}\n" for k, v in meta.items() if k not in _METADATA_KEYS]
+                lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
                 self._pending = ("".join(lines) + header).encode()
                 self.flush()
         except BaseException:
@@ -208,6 +220,7 @@ class CsvLogWriter:
         finally:
             self._in_flush = False
             if self._close_requested:
+                self._close_requested = False
                 self.close()
 
     def close(self) -> None:
@@ -251,6 +264,8 @@ def _metadata(lines: list[str], name: str) -> dict:
         raise LogFormatError(name, f"bad format version in '{fmt}'", 1) from None
     if meta["version"] > VERSION:
         raise LogFormatError(name, f"format version {meta['version']} is newer than this reader ({VERSION})", 1)
+    meta = {k: v for k, v in meta.items() if v != ""}
+    meta["notes"] = [meta["notes"]] if "notes" in meta else []
     if "rate_hz" in meta:
         try:
             meta["rate_hz"] = float(meta["rate_hz"])
