@@ -94,7 +94,10 @@ class ReplaySource(Source):
         self._acc = None if batch.acc is None else batch.acc[self._rows].tolist()
         self._mag = None if batch.mag is None else batch.mag[self._rows].tolist()
         period = median_period(t)
-        self.period = period if period == period else 0.0
+        if not period > 0:  # fewer than two distinct times: one nominal period, else 1 s
+            rate = self.recording.metadata.get("rate_hz")
+            period = 1.0 / rate if rate else 1.0
+        self.period = period
         self.duration = float(t[-1] - t[0]) if len(t) else 0.0
         self.position = 0
         self.loops = 0

@@ -316,3 +316,19 @@ def test_real_broad_trial():
     np.testing.assert_allclose(np.linalg.norm(rec.reference[known], axis=1), 1.0, atol=1e-6)
     # Still at the start: the accelerometer reads about +1 g (specific force, m/s^2).
     assert np.linalg.norm(rec.batch.acc[:50].mean(axis=0)) == pytest.approx(9.81, abs=0.3)
+
+
+def test_broad_matlab_v73_hdf5_with_user_block(tmp_path):
+    """MATLAB -v7.3 files are HDF5 after a 512-byte text header, with arrays stored transposed."""
+    h5py = pytest.importorskip("h5py")
+    arrays, rate = _broad_arrays()
+    path = tmp_path / "trial_v73.bin"
+    with h5py.File(path, "w", userblock_size=512) as f:
+        for k, v in arrays.items():
+            f[k] = v.T if v.ndim == 2 else v.astype(np.uint8)[None, :]
+        f["sampling_rate"] = np.array([[rate]])
+    with open(path, "r+b") as f:
+        f.write(b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Sat Dec 12 08:00:00 2026 HDF5 schema 1.00 .")
+    rec = open_log(path)
+    assert rec.format == "broad"
+    _check_broad(rec, arrays, rate)

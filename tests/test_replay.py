@@ -171,3 +171,17 @@ def test_parse_replay_url():
     for bad in ("serial:/dev/ttyUSB0", "replay:", "replay:f?speed=-1", "replay:f?speed=abc", "replay:f?loop=maybe", "replay:f?colour=red"):
         with pytest.raises(ValueError):
             parse_replay_url(bad)
+
+
+def test_loop_of_a_single_sample_still_advances_time():
+    stop = threading.Event()
+    got = []
+
+    def sink(s):
+        got.append(s.t)
+        if len(got) == 3:
+            stop.set()
+        return True
+
+    ReplaySource(recording([2.0], acc=False), speed="max", loop=True).run(sink, stop)
+    assert got == [2.0, 2.01, 2.02]  # one nominal period (rate_hz 100) per pass

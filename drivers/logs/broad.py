@@ -18,10 +18,10 @@ from orientation.sample import SampleBatch
 from .errors import LogFormatError, require
 from .recording import Recording
 
-__all__ = ["read_broad", "HDF5_MAGIC", "MAT5_MAGIC"]
+__all__ = ["read_broad", "is_broad_head", "HDF5_MAGIC", "MAT_MAGIC"]
 
 HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
-MAT5_MAGIC = b"MATLAB 5.0 MAT-file"
+MAT_MAGIC = b"MATLAB "  # .mat text header: "MATLAB 5.0 MAT-file" or "MATLAB 7.3 MAT-file" (HDF5 at byte 512)
 _DATASETS = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement")
 
 
@@ -49,6 +49,16 @@ def _load_mat(name: str) -> tuple[dict, float | None]:
     return {k: np.asarray(data[k]) for k in _DATASETS if k in data}, data.get("sampling_rate")
 
 
+def is_hdf5(head: bytes) -> bool:
+    """HDF5 signature at offset 0, or at 512 after a user block (MATLAB v7.3)."""
+    return head.startswith(HDF5_MAGIC) or head[512:520] == HDF5_MAGIC
+
+
+def is_broad_head(head: bytes) -> bool:
+    """Whether a file's first bytes (at least 520) are HDF5 or a MATLAB .mat file."""
+    return is_hdf5(head) or (head.startswith(MAT_MAGIC) and b"MAT-file" in head[:32])
+
+
 def _device(info: str) -> str:
     """The IMU named in the file's ``info`` text ("IMU: ..."), else "BROAD IMU"."""
     for line in str(info).splitlines():
@@ -72,10 +82,10 @@ def read_broad(path) -> Recording:
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            magic = f.read(len(MAT5_MAGIC))
+            head = f.read(520)
     except OSError as exc:
         raise LogFormatError(name, f"cannot read ({exc})") from None
-    arrays, rate = _load_hdf5(name) if magic.startswith(HDF5_MAGIC) else _load_mat(name)
+    arrays, rate = _load_hdf5(name) if is_hdf5(head) else _load_mat(name)
     for key in ("imu_gyr", "imu_acc", "imu_mag"):
         if key not in arrays:
             raise LogFormatError(name, f"missing dataset '{key}'")

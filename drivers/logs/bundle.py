@@ -53,6 +53,19 @@ class Bundle:
         except (OSError, KeyError, zipfile.BadZipFile) as exc:
             raise LogFormatError(self.label(member), f"cannot read ({exc})") from None
 
+    def read_head(self, member: str, size: int = 4096) -> str:
+        """The first ``size`` bytes of a member as text (for recognising its format)."""
+        try:
+            if self._zip is not None:
+                with self._zip.open(member) as f:
+                    data = f.read(size)
+            else:
+                with open(self.path / member if self.path.is_dir() else self.path, "rb") as f:
+                    data = f.read(size)
+        except (OSError, KeyError, zipfile.BadZipFile) as exc:
+            raise LogFormatError(self.label(member), f"cannot read ({exc})") from None
+        return data.decode("utf-8-sig", "replace")
+
     def read_text(self, member: str) -> str:
         data = self.read_bytes(member)
         try:

@@ -1,6 +1,6 @@
 """open_log: recognise a log's format from its content and read it.
 
-Recognition looks at content, not names alone: the HDF5 / MAT-file magic bytes, the first
+Recognition looks at content, not names alone: the HDF5 / MAT-file signatures, the first
 line of a text file (imutrack's ``# format: imutrack-log/``, EuRoC's ``#timestamp`` with
 ``w_RS_S_x``, Sensor Logger's ``time,seconds_elapsed``, x-IMU3's ``Timestamp (us)`` with
 ``Gyroscope X``, phyphox's ``Time (s)`` with sensor columns), and for folders and zips the
@@ -13,7 +13,7 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
-from .broad import HDF5_MAGIC, MAT5_MAGIC, read_broad
+from .broad import is_broad_head, read_broad
 from .bundle import Bundle
 from .capture import read_capture
 from .csvlog import is_imutrack_csv, read_imutrack_csv
@@ -51,7 +51,7 @@ def detect_format(path) -> tuple[str, Path]:
         raise LogFormatError(p, "no such file or folder")
     if p.is_file():
         head = _head(p)
-        if head.startswith(HDF5_MAGIC) or head.startswith(MAT5_MAGIC):
+        if is_broad_head(head):
             return "broad", p
         if not head.startswith(b"PK\x03\x04"):
             text = head.decode("utf-8", "replace")
@@ -73,7 +73,7 @@ def detect_format(path) -> tuple[str, Path]:
     if is_sensorlogger_bundle(bundle):
         return "sensorlogger", p
     inertial = bundle.find("Inertial.csv")
-    if inertial is not None and is_xio_header(bundle.read_text(inertial)[:500]):
+    if inertial is not None and is_xio_header(bundle.read_head(inertial)):
         return "xio", p
     if is_phyphox_bundle(bundle):
         return "phyphox", p
@@ -86,6 +86,11 @@ def open_log(path, *, format: str | None = None, protocol: str | None = None, **
     ``format`` forces a reader (a key of READERS); ``protocol`` reads a raw serial capture
     through the reader registered for that protocol (see capture.py). Other options go to
     the reader (e.g. ``sort=True``, ``standardised=True`` for Sensor Logger).
+
+    Policies shared by all readers: time that goes backwards is a LogFormatError naming the
+    line, unless ``sort=True`` (stable reorder, noted in metadata["notes"]); equal times are
+    kept (ReplaySource drops repeats); a truncated last row is dropped and counted in
+    metadata["skipped_rows"]; any other bad row is a LogFormatError with file:line.
     """
     if protocol is not None:
         return read_capture(path, protocol, **options)

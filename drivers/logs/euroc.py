@@ -36,11 +36,19 @@ def is_euroc_header(head: str) -> bool:
 
 
 def find_euroc_imu(path) -> Path | None:
-    """The imu0/data.csv for a dataset folder, a mav0 folder, an imu0 folder or the file itself."""
+    """The imu0/data.csv (recognised by its header) for a dataset, mav0 or imu0 folder, or the file itself."""
     p = Path(path)
-    for candidate in (p, p / "data.csv", p / "imu0" / "data.csv", p / "mav0" / "imu0" / "data.csv"):
-        if candidate.is_file() and candidate.name == "data.csv":
-            return candidate
+    if p.is_file():
+        return p
+    for candidate in (p / "data.csv", p / "imu0" / "data.csv", p / "mav0" / "imu0" / "data.csv"):
+        if candidate.is_file():
+            try:
+                with open(candidate, "rb") as f:
+                    head = f.read(512).decode("utf-8", "replace")
+            except OSError:
+                continue
+            if is_euroc_header(head):
+                return candidate
     return None
 
 

@@ -56,7 +56,7 @@ def is_phyphox_bundle(bundle: Bundle) -> bool:
     if any(m.lower().endswith("meta/device.csv") for m in bundle.members):
         return True
     return any(
-        m.lower().endswith(".csv") and is_phyphox_header(bundle.read_text(m)[:500]) for m in bundle.members[:20]
+        m.lower().endswith(".csv") and is_phyphox_header(bundle.read_head(m)) for m in bundle.members[:20]
     )
 
 

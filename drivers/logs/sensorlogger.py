@@ -48,7 +48,7 @@ def is_sensorlogger_header(head: str) -> bool:
 
 def is_sensorlogger_bundle(bundle: Bundle) -> bool:
     gyro = bundle.find("Gyroscope.csv")
-    return gyro is not None and is_sensorlogger_header(bundle.read_text(gyro)[:200])
+    return gyro is not None and is_sensorlogger_header(bundle.read_head(gyro))
 
 
 class _Stream:
