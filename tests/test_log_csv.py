@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.logs import CsvLogWriter, LogFormatError, open_log, read_imutrack_csv
+from drivers.logs import CsvLogWriter, open_log, read_imutrack_csv
 from drivers.logs import csvlog
 from orientation.sample import Sample, SampleBatch, Vec3
 

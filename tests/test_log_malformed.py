@@ -11,10 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers.logs import CsvLogWriter, LogFormatError, MissingDependencyError, open_log, read_imutrack_csv
-from drivers.logs.capture import read_capture, register_capture_reader
+from drivers.logs import LogFormatError, open_log, read_imutrack_csv
+from drivers.logs.capture import register_capture_reader
 from drivers.logs.detect import detect_format
-from orientation.sample import Sample, Vec3
 
 FIXTURES = Path(__file__).parent / "fixtures"
 HEADER = "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2"
@@ -83,7 +82,7 @@ def test_unsorted_time_is_an_error_unless_sort(tmp_path):
 def test_missing_columns(tmp_path):
     path = tmp_path / "log.csv"
     path.write_text(PREAMBLE + "t_s,gyr_x_rad_s,gyr_y_rad_s\n0,0,0\n")
-    err = expect_error(path, None, "gyr_z_rad_s")
+    expect_error(path, None, "gyr_z_rad_s")
     path.write_text(PREAMBLE + "time,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s\n0,0,0,0\n")
     expect_error(path, None, "t_s")
     path.write_text(PREAMBLE + HEADER + ",mag_x_uT\n" + "0,0,0,0,0,0,0,1\n")

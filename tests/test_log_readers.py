@@ -11,12 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drivers.logs import LogFormatError, open_log
+from drivers.logs import open_log
 from drivers.logs.broad import read_broad
 from drivers.logs.euroc import read_euroc
 from drivers.logs.phyphox import read_phyphox
 from drivers.logs.sensorlogger import read_sensorlogger
-from drivers.logs.xio import read_xio
 
 FIXTURES = Path(__file__).parent / "fixtures"
 BROAD = Path(__file__).resolve().parents[2] / "shared" / "broad"

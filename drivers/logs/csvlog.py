@@ -42,7 +42,7 @@ from orientation.sample import Sample, SampleBatch
 from .errors import LogFormatError
 from .merge import measured_rate
 from .recording import Recording
-from .table import parse_table, require_sorted
+from .table import parse_table, timed
 
 __all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv", "is_imutrack_csv"]
 
@@ -284,21 +284,17 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
         raise LogFormatError(name, f"cannot read ({exc})") from None
     table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
     meta = _metadata(table.metadata_lines, name)
-    header = table.header
-    if "t_s" in header:
-        t = table.floats(table.column("t_s"), allow_empty=False)
-        time_col = "t_s"
-    elif "t_ns" in header:
-        ns = table.ints(table.column("t_ns"))
+    if "t_s" in table.header:
+        table, t = timed(table, "t_s", sort=sort, integer=False)
+    elif "t_ns" in table.header:
+        table, ns = timed(table, "t_ns", sort=sort, integer=True)
         t = (ns - ns[0]).astype(np.float64) / 1e9 if len(ns) else np.zeros(0)
         meta["t0_ns"] = int(ns[0]) if len(ns) else None
-        time_col = "t_ns"
     else:
         raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-    order = require_sorted(table, t, time_col, sort)
-    if order is not None:
-        table, t = table.take(order), t[order]
-        meta.setdefault("notes", []).append("rows reordered by time (sort=True)")
+    if table.reordered:
+        meta["notes"].append("rows reordered by time (sort=True)")
+    header = table.header
 
     def group(cols, required=False):
         present = [c in header for c in cols]

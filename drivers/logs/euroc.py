@@ -20,7 +20,7 @@ from orientation.sample import SampleBatch
 from .errors import LogFormatError
 from .merge import interpolate_slerp, measured_rate
 from .recording import Recording
-from .table import Table, parse_table, require_sorted
+from .table import Table, parse_table, timed
 
 __all__ = ["read_euroc", "find_euroc_imu", "is_euroc_header"]
 
@@ -62,20 +62,12 @@ def _read(path: Path) -> Table:
     return table
 
 
-def _timestamps(table: Table, sort: bool) -> tuple[Table, np.ndarray]:
-    ns = table.ints(table.column("timestamp"))
-    order = require_sorted(table, ns, "timestamp", sort)
-    if order is not None:
-        table, ns = table.take(order), ns[order]
-    return table, ns
-
-
 def read_euroc(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording:
     """Read EuRoC/TUM-VI IMU data (+ ground truth when present). ``sort``: reorder unsorted rows."""
     imu_path = find_euroc_imu(path)
     if imu_path is None:
         raise LogFormatError(path, "no imu0/data.csv found")
-    imu, ns = _timestamps(_read(imu_path), sort)
+    imu, ns = timed(_read(imu_path), "timestamp", sort=sort, integer=True)
     if len(imu) == 0:
         raise LogFormatError(imu_path, "no data rows")
     ns0 = int(ns[0])
@@ -89,7 +81,7 @@ def read_euroc(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recordi
     for folder in _TRUTH:
         truth_path = imu_path.parent.parent / folder / "data.csv"
         if truth_path.is_file():
-            truth, truth_ns = _timestamps(_read(truth_path), sort)
+            truth, truth_ns = timed(_read(truth_path), "timestamp", sort=sort, integer=True)
             q = truth.vectors([truth.column(c) for c in _QUAT], allow_empty=False)
             t_truth = (truth_ns - ns0).astype(np.float64) / 1e9
             reference = interpolate_slerp(t, t_truth, q, gap_periods=gap_periods)

@@ -28,17 +28,16 @@ from .bundle import Bundle
 from .errors import LogFormatError
 from .merge import interpolate_linear, measured_rate
 from .recording import Recording
-from .table import Table, parse_table, require_sorted
+from .table import STANDARD_GRAVITY, Table, parse_table, timed
 
 __all__ = ["read_phyphox", "is_phyphox_header", "is_phyphox_bundle"]
 
-G = 9.80665
 _TIME = re.compile(r"^time\s*\(s\)$", re.IGNORECASE)
 _SENSORS = {
     "gyr": (re.compile(r"^gyroscope\s+([xyz])\s*\((.+)\)$", re.IGNORECASE),
             {"rad/s": 1.0, "deg/s": math.pi / 180.0, "°/s": math.pi / 180.0}),
     "acc": (re.compile(r"^acceleration\s+([xyz])\s*\((.+)\)$", re.IGNORECASE),
-            {"m/s^2": 1.0, "m/s²": 1.0, "g": G}),
+            {"m/s^2": 1.0, "m/s²": 1.0, "g": STANDARD_GRAVITY}),
     "mag": (re.compile(r"^magnetic field\s+([xyz])\s*\((.+)\)$", re.IGNORECASE),
             {"µt": 1.0, "μt": 1.0, "ut": 1.0, "mt": 1000.0, "nt": 0.001}),
 }
@@ -105,13 +104,10 @@ def read_phyphox(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recor
         groups = {s: g for s in _SENSORS if s not in streams and (g := _group(table, s)) is not None}
         if not groups:
             continue
-        time_col = next((j for j, n in enumerate(table.header) if _TIME.match(n)), None)
+        time_col = next((n for n in table.header if _TIME.match(n)), None)
         if time_col is None:
             raise LogFormatError(table.name, "missing column 'Time (s)'")
-        t = table.floats(time_col, allow_empty=False)
-        order = require_sorted(table, t, table.header[time_col], sort)
-        if order is not None:
-            table, t = table.take(order), t[order]
+        table, t = timed(table, time_col, sort=sort, integer=False)
         skipped += table.skipped
         for sensor, (cols, scale) in groups.items():
             streams[sensor] = (t, table.vectors(cols, allow_empty=False) * scale)

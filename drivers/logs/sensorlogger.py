@@ -33,7 +33,7 @@ from .bundle import Bundle
 from .errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
-from .table import parse_table, require_sorted
+from .table import parse_table, timed
 
 __all__ = ["read_sensorlogger", "is_sensorlogger_bundle", "is_sensorlogger_header"]
 
@@ -55,12 +55,7 @@ class _Stream:
     """One sensor file: times (ns, sorted) and its value columns by name."""
 
     def __init__(self, bundle: Bundle, member: str, columns: list[str], sort: bool) -> None:
-        table = parse_table(bundle.read_text(member), bundle.label(member))
-        ns = table.ints(table.column("time"))
-        order = require_sorted(table, ns, "time", sort)
-        if order is not None:
-            table, ns = table.take(order), ns[order]
-        self.ns = ns
+        table, self.ns = timed(parse_table(bundle.read_text(member), bundle.label(member)), "time", sort=sort, integer=True)
         self.values = table.vectors([table.column(c) for c in columns], allow_empty=False)
         self.skipped = table.skipped
 

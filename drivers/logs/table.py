@@ -20,7 +20,10 @@ import numpy as np
 
 from .errors import LogFormatError
 
-__all__ = ["Table", "parse_table", "require_sorted"]
+__all__ = ["Table", "parse_table", "timed", "STANDARD_GRAVITY"]
+
+#: g in m/s^2, for logs that give acceleration in g.
+STANDARD_GRAVITY = 9.80665
 
 
 @dataclass
@@ -34,6 +37,7 @@ class Table:
     decimal: str
     metadata_lines: list[str]
     skipped: int
+    reordered: bool = False
 
     def __len__(self) -> int:
         return len(self.cells)
@@ -88,7 +92,7 @@ class Table:
 
     def take(self, rows: np.ndarray) -> "Table":
         """A table of the given rows (index array or mask), e.g. after sorting."""
-        return Table(self.name, self.header, self.cells[rows], self.lines[rows], self.decimal, self.metadata_lines, self.skipped)
+        return Table(self.name, self.header, self.cells[rows], self.lines[rows], self.decimal, self.metadata_lines, self.skipped, True)
 
     def _fail(self, j: int, row: int, problem: str):
         value = str(self.cells[row, j]).strip()
@@ -198,18 +202,24 @@ def parse_table(
     return Table(name, header, cells, np.array(numbers, dtype=np.int64), decimal, metadata, skipped)
 
 
-def require_sorted(table: Table, t: np.ndarray, column: str, sort: bool) -> np.ndarray | None:
-    """Check that times ``t`` (one per table row) never decrease.
+def timed(table: Table, column: str, *, sort: bool, integer: bool) -> tuple[Table, np.ndarray]:
+    """The table in time order and its time column (int64 if ``integer``, else float64).
 
-    Returns None when sorted. With ``sort=True`` an unsorted column gives the stable sorting
-    permutation instead; otherwise LogFormatError names the first line that goes backwards.
+    Times must never decrease (equal times are kept). If they do, LogFormatError names the
+    first line that goes backwards, unless ``sort=True``: then the rows are stably reordered
+    and the returned table has ``reordered=True``.
     """
+    j = table.column(column)
+    t = table.ints(j) if integer else table.floats(j, allow_empty=False)
     back = np.flatnonzero(np.diff(t) < 0)
     if back.size == 0:
-        return None
-    if sort:
-        return np.argsort(t, kind="stable")
-    k = int(back[0]) + 1
-    raise LogFormatError(
-        table.name, f"time in column '{column}' goes backwards ({t[k]} after {t[k - 1]}); open with sort=True to reorder", int(table.lines[k])
-    )
+        return table, t
+    if not sort:
+        k = int(back[0]) + 1
+        raise LogFormatError(
+            table.name,
+            f"time in column '{column}' goes backwards ({t[k]} after {t[k - 1]}); open with sort=True to reorder",
+            int(table.lines[k]),
+        )
+    order = np.argsort(t, kind="stable")
+    return table.take(order), t[order]

@@ -27,15 +27,14 @@ from .bundle import Bundle
 from .errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
-from .table import Table, parse_table, require_sorted
+from .table import STANDARD_GRAVITY, Table, parse_table, timed
 
 __all__ = ["read_xio", "is_xio_header"]
 
-G = 9.80665
 _NAME = re.compile(r"^(?:(gyroscope|accelerometer|magnetometer)\s+)?([wxyz])\s*(?:\((.+)\))?$", re.IGNORECASE)
 _SCALES = {
     "gyroscope": {"deg/s": math.pi / 180.0, "rad/s": 1.0},
-    "accelerometer": {"g": G, "m/s^2": 1.0},
+    "accelerometer": {"g": STANDARD_GRAVITY, "m/s^2": 1.0},
     "magnetometer": {"ut": 1.0, "µt": 1.0, "gauss": 100.0, "g": 100.0, "mt": 1000.0, "a.u.": 1.0},
     "quaternion": {"": 1.0},
 }
@@ -67,12 +66,7 @@ def _columns(table: Table, kind: str, axes: str) -> tuple[list[int], float, str]
 
 
 def _timed(bundle: Bundle, member: str, sort: bool) -> tuple[Table, np.ndarray]:
-    table = parse_table(bundle.read_text(member), bundle.label(member))
-    us = table.ints(table.column("Timestamp (us)"))
-    order = require_sorted(table, us, "Timestamp (us)", sort)
-    if order is not None:
-        table, us = table.take(order), us[order]
-    return table, us
+    return timed(parse_table(bundle.read_text(member), bundle.label(member)), "Timestamp (us)", sort=sort, integer=True)
 
 
 def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording:
