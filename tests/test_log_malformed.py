@@ -212,3 +212,8 @@ def test_fuzzed_logs_read_or_fail_cleanly(tmp_path, data):
         return
     assert np.isfinite(rec.batch.t).all() and np.isfinite(rec.batch.gyr).all()
     assert (np.diff(rec.batch.t) >= 0).all()
+
+
+def test_a_stray_quote_is_an_error_on_its_own_line(tmp_path):
+    path = log(tmp_path, '0.0,0.1,0.2,0.3,0,0,9.81\n0.01,"0.1,0.2,0.3,0,0,9.81\n0.02,0.1,0.2,0.3,0,0,9.81\n')
+    expect_error(path, 5, "unbalanced quotes")

@@ -115,6 +115,16 @@ def _sniff_separator(header: str) -> str:
     return ","
 
 
+def _split(line: str, sep: str) -> list[str] | None:
+    """The fields of one line (quotes honoured, never spanning lines); None if the quoting is broken."""
+    if '"' not in line:
+        return line.split(sep)
+    try:
+        return next(csv.reader([line], delimiter=sep, strict=True))
+    except csv.Error:
+        return None
+
+
 def _numeric(field: str) -> bool:
     field = field.strip()
     if not field:
@@ -175,14 +185,15 @@ def parse_table(
             continue
         numbers.append(k + 1)
         rows.append(line)
-    fields = list(csv.reader(rows, delimiter=sep))
+    fields = [_split(line, sep) for line in rows]
     skipped = 0
     if fields:
-        last = fields[-1]
+        last = fields[-1] or []
         if last and last[-1] == "" and len(last) == ncols + 1:
             last.pop()
         partial = (
-            len(last) < ncols
+            fields[-1] is None
+            or len(last) < ncols
             or (strict_last_line and not complete_last)
             or (numeric and not complete_last and not all(_numeric(f) for f in last))
         )
@@ -191,6 +202,8 @@ def parse_table(
             numbers.pop()
             skipped = 1
     for k, row in enumerate(fields):
+        if row is None:
+            raise LogFormatError(name, "unbalanced quotes", numbers[k])
         if len(row) == ncols + 1 and row[-1] == "":
             row.pop()  # a trailing separator
         if len(row) != ncols:
