@@ -263,3 +263,22 @@ def test_sigterm_handler_close_keeps_every_row(tmp_path):
     rec = read_imutrack_csv(path)
     assert rec.metadata["skipped_rows"] == 0
     _check_prefix(rec, last + 1)
+
+
+def test_non_finite_values_never_make_an_unreadable_log(tmp_path):
+    path = tmp_path / "log.csv"
+    with CsvLogWriter(path, ("gyr", "acc")) as w:
+        w.write(Sample(0.0, Vec3(0.0, 0.0, 1.0), Vec3(float("inf"), 0.0, 9.81)))
+        w.write(Sample(0.01, Vec3(float("nan"), 0.0, 1.0), Vec3(0.0, 0.0, 9.81)))
+        w.write(Sample(float("inf"), Vec3(0.0, 0.0, 1.0)))
+        w.write(Sample(0.02, Vec3(0.0, 0.0, 1.0)))
+    assert w.rows_rejected == 2 and w.rows_written == 2
+    rec = read_imutrack_csv(path)
+    assert rec.batch.t.tolist() == [0.0, 0.02]
+    assert np.isnan(rec.batch.acc[0]).all()  # a vector with a non-finite component is a missing reading
+
+
+def test_unknown_metadata_key_creates_no_file(tmp_path):
+    with pytest.raises(ValueError, match="unknown metadata keys"):
+        CsvLogWriter(tmp_path / "x.csv", ("gyr",), {"colour": "red"})
+    assert not (tmp_path / "x.csv").exists()

@@ -217,3 +217,9 @@ def test_fuzzed_logs_read_or_fail_cleanly(tmp_path, data):
 def test_a_stray_quote_is_an_error_on_its_own_line(tmp_path):
     path = log(tmp_path, '0.0,0.1,0.2,0.3,0,0,9.81\n0.01,"0.1,0.2,0.3,0,0,9.81\n0.02,0.1,0.2,0.3,0,0,9.81\n')
     expect_error(path, 5, "unbalanced quotes")
+
+
+def test_a_partly_empty_reading_is_a_missing_reading(tmp_path):
+    rec = open_log(log(tmp_path, "0.0,0.1,0.2,0.3,0,,9.81\n0.01,0.1,0.2,0.3,0,0,9.81\n"))
+    assert np.isnan(rec.batch.acc[0]).all() and rec.batch.acc[1].tolist() == [0, 0, 9.81]
+    assert next(rec.batch.samples()).acc is None

@@ -30,6 +30,7 @@ a flush is under way (it then lets that flush finish the job).
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from datetime import datetime, timezone
@@ -83,19 +84,23 @@ def _one_line(value) -> str:
 
 
 def _fields(v, n: int) -> list[str]:
+    """repr-precision fields of a vector; all empty if it is None or has a non-finite component."""
     if v is None:
         return [""] * n
-    return ["" if x != x else repr(float(x)) for x in v]
+    values = [float(x) for x in v]
+    return [repr(x) for x in values] if all(map(math.isfinite, values)) else [""] * n
 
 
 class CsvLogWriter:
     """Append Samples to an imutrack CSV log.
 
     ``sensors``: which of "gyr", "acc", "mag" get columns. ``metadata``: optional values for
-    device, protocol, rate_hz, frame, start_time (ISO-8601 UTC; default now), time_base.
-    ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
+    device, protocol, rate_hz, frame, start_time (ISO-8601 UTC; default now), time_base, notes;
+    other keys are a ValueError. ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
     An existing file is appended to if its header matches (else ValueError); a partial
-    last line in it is truncated first.
+    last line in it is truncated first. A sample with a non-finite time or gyro value is not
+    written (it would make the log unreadable) and is counted in ``rows_rejected``; a
+    non-finite acc/mag/reference value is written as an empty (missing) field.
     """
 
     def __init__(
@@ -110,6 +115,9 @@ class CsvLogWriter:
         flush_rows: int = 1000,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        unknown = set(metadata or {}) - set(_METADATA_KEYS)
+        if unknown:
+            raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(_METADATA_KEYS)})")
         self.path = os.fspath(path)
         self.columns = columns_for(sensors, reference=reference, time_unit=time_unit)
         self._has_acc = "acc_x_m_s2" in self.columns
@@ -124,6 +132,7 @@ class CsvLogWriter:
         self._in_flush = False
         self._close_requested = False
         self.rows_written = 0
+        self.rows_rejected = 0
         header = ",".join(self.columns) + "\n"
         self._fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
         try:
@@ -132,9 +141,6 @@ class CsvLogWriter:
                 self._check_header(header)
             else:
                 meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
-                unknown = set(metadata or {}) - set(_METADATA_KEYS)
-                if unknown:
-                    raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(_METADATA_KEYS)})")
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
                 lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
@@ -183,6 +189,9 @@ class CsvLogWriter:
         """Buffer one sample (and its reference quaternion w, x, y, z, if the log has ref columns)."""
         if self._fd is None:
             raise ValueError("write to a closed CsvLogWriter")
+        if not (math.isfinite(sample.t) and all(map(math.isfinite, sample.gyr))):
+            self.rows_rejected += 1
+            return
         t = str(int(round(sample.t * 1e9))) if self._ns else repr(float(sample.t))
         parts = [t] + _fields(sample.gyr, 3)
         if self._has_acc:
