@@ -99,8 +99,8 @@ class CsvLogWriter:
     other keys are a ValueError. ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
     An existing file is appended to if its header matches (else ValueError); a partial
     last line in it is truncated first. A sample with a non-finite time or gyro value is not
-    written (it would make the log unreadable) and is counted in ``rows_rejected``; a
-    non-finite acc/mag/reference value is written as an empty (missing) field.
+    written (it would make the log unreadable) and is counted in ``rows_rejected``; an
+    acc/mag/reference vector with a non-finite component is written as missing (empty fields).
     """
 
     def __init__(

@@ -11,11 +11,25 @@ from orientation.sample import SampleBatch
 __all__ = ["Recording"]
 
 
+def _whole_rows(a: np.ndarray | None) -> np.ndarray | None:
+    """``a`` with every row that has a non-finite component set entirely to NaN (a missing reading)."""
+    if a is None:
+        return None
+    partial = ~np.isfinite(a).all(axis=1)
+    if not partial.any():
+        return a
+    a = np.array(a, dtype=np.float64)
+    a[partial] = np.nan
+    return a
+
+
 @dataclass
 class Recording:
     """A recorded log, converted to imutrack units and frames.
 
     * ``batch``: the samples (t s, gyr rad/s, acc m/s^2 specific force, mag uT; sensor frame).
+      An acc/mag (or reference) row with any non-finite component is made all-NaN: a reading
+      is either complete or missing.
     * ``reference``: (N, 4) reference orientation (w, x, y, z), sensor-to-earth, one row per
       batch row, NaN where unknown; None when the log has none. Its earth frame is
       ``metadata["reference_frame"]`` (ENU unless stated otherwise).
@@ -35,11 +49,16 @@ class Recording:
     format: str = ""
 
     def __post_init__(self) -> None:
+        b = self.batch
+        acc, mag = _whole_rows(b.acc), _whole_rows(b.mag)
+        if acc is not b.acc or mag is not b.mag:
+            self.batch = SampleBatch(b.t, b.gyr, acc, mag)
         n = len(self.batch)
         if self.reference is not None:
             self.reference = np.ascontiguousarray(self.reference, dtype=np.float64)
             if self.reference.shape != (n, 4):
                 raise ValueError(f"reference has shape {self.reference.shape}, expected {(n, 4)}")
+            self.reference = _whole_rows(self.reference)
         if self.reference_valid is not None:
             self.reference_valid = np.asarray(self.reference_valid, dtype=bool).reshape(-1)
             if self.reference_valid.shape != (n,):
