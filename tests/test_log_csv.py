@@ -282,3 +282,30 @@ def test_unknown_metadata_key_creates_no_file(tmp_path):
     with pytest.raises(ValueError, match="unknown metadata keys"):
         CsvLogWriter(tmp_path / "x.csv", ("gyr",), {"colour": "red"})
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_interrupt_mid_flush_then_close_in_finally_completes_the_file(tmp_path, monkeypatch):
+    """SIGINT's KeyboardInterrupt escaping a half-done write: the later close() writes the rest."""
+    path = tmp_path / "log.csv"
+    w = CsvLogWriter(path, ("gyr",), flush_rows=10**9, flush_interval_s=1e9)
+    for s in samples(20, acc=False, mag=False):
+        w.write(s)
+    real_write = os.write
+    calls = []
+
+    def interrupted_write(fd, data):
+        calls.append(1)
+        if len(calls) == 1:
+            real_write(fd, data[:10])
+            raise KeyboardInterrupt
+        return real_write(fd, data)
+
+    monkeypatch.setattr(csvlog.os, "write", interrupted_write)
+    with pytest.raises(KeyboardInterrupt):
+        try:
+            w.flush()
+        finally:
+            w.close()
+    assert w.closed
+    rec = read_imutrack_csv(path)
+    assert rec.batch.t.tolist() == [s.t for s in samples(20)] and rec.metadata["skipped_rows"] == 0

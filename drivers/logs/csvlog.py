@@ -127,8 +127,9 @@ class CsvLogWriter:
         self.flush_interval_s = float(flush_interval_s)
         self.flush_rows = int(flush_rows)
         self._clock = clock
-        self._rows: list[str] = []
-        self._pending = b""
+        # (bytes of the file known to be on disk, rows not yet known to be): one attribute, so a
+        # single assignment updates both and an interruption anywhere leaves them consistent.
+        self._state: tuple[int, list[str]] = (0, [])
         self._in_flush = False
         self._close_requested = False
         self.rows_written = 0
@@ -137,6 +138,7 @@ class CsvLogWriter:
         self._fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
         try:
             existing = self._truncate_partial_line()
+            self._state = (existing, [])
             if existing:
                 self._check_header(header)
             else:
@@ -144,7 +146,7 @@ class CsvLogWriter:
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
                 lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
-                self._pending = ("".join(lines) + header).encode()
+                self._state[1].append("".join(lines) + header)
                 self.flush()
         except BaseException:
             os.close(self._fd)
@@ -179,7 +181,7 @@ class CsvLogWriter:
         if found is not None and found + "\n" != header:
             raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
         if found is None:
-            self._pending = header.encode()
+            self._state[1].append(header)
 
     @property
     def closed(self) -> bool:
@@ -200,9 +202,10 @@ class CsvLogWriter:
             parts += _fields(sample.mag, 3)
         if self._reference:
             parts += _fields(reference, 4)
-        self._rows.append(",".join(parts) + "\n")  # one append: the buffer only ever holds whole rows
+        rows = self._state[1]
+        rows.append(",".join(parts) + "\n")  # one append: the buffer only ever holds whole rows
         self.rows_written += 1
-        if len(self._rows) >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
+        if len(rows) >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
     def write_batch(self, batch: SampleBatch, reference: np.ndarray | None = None) -> None:
@@ -212,19 +215,23 @@ class CsvLogWriter:
             self.write(sample, ref)
 
     def flush(self) -> None:
-        """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once."""
+        """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once.
+
+        How much is already written is taken from the file size, not from os.write's return
+        value, so a flush interrupted anywhere (KeyboardInterrupt, SystemExit from a handler)
+        neither loses nor repeats bytes when the next flush or close() resumes it.
+        """
         if self._fd is None or self._in_flush:
             return
         self._in_flush = True
         try:
-            if self._rows:
-                rows = self._rows
-                self._rows = []
-                self._pending += "".join(rows).encode()
-            while self._pending:
-                n = os.write(self._fd, self._pending)
-                self._pending = self._pending[n:]
+            base, rows = self._state
+            k = len(rows)
+            data = "".join(rows[:k]).encode()
+            while (done := os.fstat(self._fd).st_size - base) < len(data):
+                os.write(self._fd, data[done:])
             os.fsync(self._fd)
+            self._state = (base + len(data), rows[k:])
             self._last_flush = self._clock()
         finally:
             self._in_flush = False
