@@ -1,0 +1,84 @@
+"""fuse(): orientation for a whole SampleBatch, online (causal) or offline (acausal)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import step as _step
+from .coefficients import coefficients
+from .kernel import run_batch
+from .modes import FRAMES, mode_flags, resolved_mode
+from .params import FusionParams
+
+__all__ = ["FusionResult", "fuse", "run_online"]
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """Per-sample outputs of ``fuse`` for N samples.
+
+    q (N, 4): orientation (w, x, y, z), sensor-to-earth (frame: see ``frame``).
+    bias (N, 3), bias_sigma (N, 3): gyro bias estimate and its standard deviation, rad/s.
+    rest, mag_disturbed, acc_rejected (N,): bool flags.
+    mode: effective mode; frame: its description; counts: skipped/rejected corrections.
+    """
+
+    q: np.ndarray
+    bias: np.ndarray
+    bias_sigma: np.ndarray
+    rest: np.ndarray
+    mag_disturbed: np.ndarray
+    acc_rejected: np.ndarray
+    mode: str
+    frame: str
+    counts: dict
+
+
+def _rows(a, n) -> np.ndarray:
+    return np.full((n, 3), np.nan) if a is None else np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _has_rows(a) -> bool:
+    return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
+
+
+def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None):
+    """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
+
+    Returns (q, bias, bias_sigma, flags, final state array)."""
+    c = np.array(coefficients(params, mode))
+    s = np.zeros(_step.N_STATE)
+    _step.init_state(s, c, *(1.0, 0.0, 0.0, 0.0) if q0 is None else q0)
+    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag)
+    return q, bias, sigma, flags, s
+
+
+def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline: bool = False,
+         q0=None) -> FusionResult:
+    """Estimate the orientation of every sample of ``batch`` (a SampleBatch).
+
+    dt comes from differences of batch.t (row 0 initialises). mode "auto" uses the sensors
+    the batch has. offline=True uses past and future samples (see offline.py).
+    Gives the same numbers as FusionFilter stepped over the same samples (online)."""
+    params = FusionParams() if params is None else params
+    mode_flags(mode)
+    if mode == "auto":
+        has_acc = _has_rows(batch.acc)
+        mode = resolved_mode("auto", has_acc, has_acc and _has_rows(batch.mag))
+    n = len(batch)
+    t = np.ascontiguousarray(batch.t, dtype=np.float64)
+    gyr = np.ascontiguousarray(batch.gyr, dtype=np.float64)
+    acc = _rows(batch.acc, n)
+    mag = _rows(batch.mag, n)
+    if offline:
+        from .offline import run_offline
+
+        q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode)
+    else:
+        q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)
+    counts = {name[2:]: int(s[_step.STATE_FIELDS.index(name)])
+              for name in _step.STATE_FIELDS if name.startswith("n_")}
+    return FusionResult(q, bias, sigma, flags[:, 0] > 0, flags[:, 1] > 0, flags[:, 2] > 0,
+                        mode, FRAMES[mode], counts)

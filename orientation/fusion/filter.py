@@ -1,0 +1,134 @@
+"""FusionFilter: the streaming estimator (plain Python floats, one sample per call).
+
+Each ``step`` runs ``step.step`` (the same code the batch kernel compiles) on a list of
+floats; no numpy is used per sample. See step.py for the equations.
+"""
+
+from __future__ import annotations
+
+import math
+
+from . import step as _step
+from .coefficients import coefficients
+from .modes import FRAMES, mode_flags, resolved_mode
+from .params import FusionParams
+from .state import FusionState
+
+__all__ = ["FusionFilter"]
+
+_NAN = float("nan")
+_IDENTITY = (1.0, 0.0, 0.0, 0.0)
+_COUNTERS = ("n_samples", "n_dt_bad", "n_gyr_bad", "n_acc_missing", "n_acc_invalid",
+             "n_acc_rejected", "n_mag_missing", "n_mag_invalid", "n_mag_rejected")
+
+
+def _unit(q) -> tuple[float, float, float, float]:
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 0.0 and math.isfinite(n)):
+        raise ValueError(f"{q!r} is not a non-zero finite quaternion")
+    return w / n, x / n, y / n, z / n
+
+
+class FusionFilter:
+    """Gyro + accelerometer + magnetometer orientation estimator, streaming.
+
+    params: FusionParams (tuning, physical units).
+    mode: "auto" (use the sensors that deliver readings), "gyro", "imu" or "marg";
+        ``frame`` says what the orientation means in the effective mode.
+    q0: initial orientation (w, x, y, z); the first accelerometer reading then corrects
+        only its inclination (its heading is kept in imu mode) and the first magnetometer
+        reading sets the heading in marg mode. Default: identity.
+    """
+
+    def __init__(self, params: FusionParams | None = None, mode: str = "auto", q0=None) -> None:
+        self.params = FusionParams() if params is None else params
+        mode_flags(mode)  # validates
+        self._requested = mode
+        self._q0 = _IDENTITY if q0 is None else _unit(q0)
+        self.reset()
+
+    # --- lifecycle --------------------------------------------------------------
+    def reset(self) -> None:
+        """Start again from q0 with the initial bias uncertainty; clears the tare offset."""
+        self._c = coefficients(self.params, self._requested)
+        self._s = [0.0] * _step.N_STATE
+        _step.init_state(self._s, self._c, *self._q0)
+        self._tare = _IDENTITY
+
+    def tare(self, kind: str = "heading") -> None:
+        """Re-reference the output (the filter itself keeps estimating in its frame).
+
+        kind="heading": the current heading becomes zero (rotation about the vertical only);
+        kind="full": the current orientation becomes the identity.
+        q_out = T * q with T = twist_z(q)* or q* respectively."""
+        w, x, y, z = _step.output(self._s)
+        if kind == "full":
+            self._tare = (w, -x, -y, -z)
+        elif kind == "heading":
+            n = math.hypot(w, z)
+            self._tare = (w / n, 0.0, 0.0, -z / n) if n > 1e-12 else _IDENTITY
+        else:
+            raise ValueError(f'tare kind must be "heading" or "full", got {kind!r}')
+
+    def clear_tare(self) -> None:
+        self._tare = _IDENTITY
+
+    def state(self) -> FusionState:
+        return FusionState(self._requested, self._tare, tuple(self._s))
+
+    def restore(self, state: FusionState) -> None:
+        """Continue from a saved state (same params and mode give identical results)."""
+        if state.mode != self._requested:
+            raise ValueError(f"state was saved in mode {state.mode!r}, filter runs {self._requested!r}")
+        self._s = list(state.values)
+        self._c = coefficients(self.params, self._requested)
+        self._tare = tuple(state.tare)
+
+    # --- estimation -------------------------------------------------------------
+    def step(self, sample, dt: float) -> None:
+        """Process one Sample (acc/mag may be None) whose interval is dt seconds (0 first)."""
+        g = sample.gyr
+        a = sample.acc
+        m = sample.mag
+        if a is None:
+            ax = ay = az = _NAN
+        else:
+            ax, ay, az = a[0], a[1], a[2]
+        if m is None:
+            mx = my = mz = _NAN
+        else:
+            mx, my, mz = m[0], m[1], m[2]
+        _step.step(self._s, self._c, g[0], g[1], g[2], ax, ay, az, mx, my, mz, float(dt))
+
+    @property
+    def q(self) -> tuple[float, float, float, float]:
+        """Orientation (w, x, y, z), sensor-to-earth (ENU in marg mode), after the tare offset."""
+        w, x, y, z = _step.output(self._s)
+        return _step.qmul(*self._tare, w, x, y, z)
+
+    @property
+    def mode(self) -> str:
+        """Effective mode ("auto" resolved from the sensors seen so far)."""
+        s = self._s
+        return resolved_mode(self._requested, s[_step.SEEN_ACC] > 0.0, s[_step.SEEN_MAG] > 0.0)
+
+    @property
+    def frame(self) -> str:
+        """What the output orientation is relative to, and what in it is absolute."""
+        return FRAMES[self.mode]
+
+    def diagnostics(self) -> dict:
+        """bias (rad/s, sensor frame), bias_sigma (rad/s, per axis), rest, mag_disturbed,
+        acc_rejected (this sample), counts of processed samples and skipped corrections."""
+        s = self._s
+        b, p = _step.B, _step.P
+        return {
+            "mode": self.mode,
+            "bias": (s[b], s[b + 1], s[b + 2]),
+            "bias_sigma": tuple(math.sqrt(max(s[p + k], 0.0)) for k in (0, 3, 5)),
+            "rest": s[_step.REST] > 0.0,
+            "mag_disturbed": s[_step.MAG_DIST] > 0.0,
+            "acc_rejected": s[_step.ACC_REJ] > 0.0,
+            "counts": {name[2:]: int(s[_step.STATE_FIELDS.index(name)]) for name in _COUNTERS},
+        }

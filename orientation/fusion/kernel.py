@@ -1,0 +1,42 @@
+"""Batch execution of step.py: compiled with numba, or a plain-Python loop without it."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _jit
+from . import step as _step
+
+__all__ = ["run_batch", "COMPILED"]
+
+_run_compiled = _jit.njit(_step.run)
+COMPILED = _run_compiled is not None
+
+
+def _run_python(s, c, t, gyr, acc, mag, q_out, bias_out, sigma_out, flags_out):
+    """Fallback: the same step() on lists of floats, row by row."""
+    s_list = s.tolist()
+    c_list = c.tolist()
+    t_list = t.tolist()
+    for k, (g, a, m) in enumerate(zip(gyr.tolist(), acc.tolist(), mag.tolist())):
+        dt = t_list[k] - t_list[k - 1] if k > 0 else 0.0
+        _step.step(s_list, c_list, g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2], dt)
+        q_out[k] = _step.output(s_list)
+        bias_out[k] = s_list[_step.B:_step.B + 3]
+        sigma_out[k] = [s_list[_step.P], s_list[_step.P + 3], s_list[_step.P + 5]]
+        flags_out[k] = (s_list[_step.REST], s_list[_step.MAG_DIST], s_list[_step.ACC_REJ])
+    np.sqrt(np.maximum(sigma_out, 0.0), out=sigma_out)
+    s[:] = s_list
+
+
+def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag):
+    """Run rows of (t (N,), gyr, acc, mag (N, 3), NaN = missing) from state s (updated in
+    place) with coefficients c. Returns q (N, 4), bias (N, 3), bias_sigma (N, 3), flags (N, 3)."""
+    n = len(t)
+    q = np.empty((n, 4))
+    bias = np.empty((n, 3))
+    sigma = np.empty((n, 3))
+    flags = np.empty((n, 3))
+    runner = _run_compiled if COMPILED else _run_python
+    runner(s, c, t, gyr, acc, mag, q, bias, sigma, flags)
+    return q, bias, sigma, flags

@@ -1,0 +1,31 @@
+"""Estimation modes: which sensors are used, and what the output orientation means."""
+
+from __future__ import annotations
+
+__all__ = ["MODES", "FRAMES", "mode_flags", "resolved_mode"]
+
+MODES = ("auto", "gyro", "imu", "marg")
+
+FRAMES = {
+    "gyro": "relative: the start orientation (q0, identity by default) is the reference; "
+            "nothing is absolute and the estimate drifts with the remaining gyro bias error",
+    "imu": "earth frame with z up: inclination (roll/pitch) absolute from gravity; heading "
+           "relative to the start (q0's heading, else the start heading is zero) and slowly drifting",
+    "marg": "ENU (x magnetic east, y magnetic north, z up): inclination and heading absolute",
+}
+
+
+def mode_flags(mode: str) -> tuple[bool, bool]:
+    """(use accelerometer, use magnetometer) for a requested mode; "auto" uses what arrives."""
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+    return mode in ("auto", "imu", "marg"), mode in ("auto", "marg")
+
+
+def resolved_mode(requested: str, seen_acc: bool, seen_mag: bool) -> str:
+    """The effective mode: the requested one, or for "auto" the one the sensors seen so far allow."""
+    if requested != "auto":
+        return requested
+    if seen_acc and seen_mag:
+        return "marg"
+    return "imu" if seen_acc else "gyro"
