@@ -44,14 +44,18 @@ def _has_rows(a) -> bool:
     return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
 
 
-def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None):
+def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, bias_in=None):
     """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
 
+    bias_in (N, 3) rad/s: use this gyro bias instead of estimating it.
     Returns (q, bias, bias_sigma, flags, final state array)."""
     c = np.array(coefficients(params, mode))
+    if bias_in is not None:
+        c[_step.C_BIAS_EXTERNAL] = 1.0
     s = np.zeros(_step.N_STATE)
-    _step.init_state(s, c, *(1.0, 0.0, 0.0, 0.0) if q0 is None else q0)
-    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag)
+    w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
+    _step.init_state(s, c, w, x, y, z)
+    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, bias_in)
     return q, bias, sigma, flags, s
 
 
@@ -75,7 +79,7 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
     if offline:
         from .offline import run_offline
 
-        q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode)
+        q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode, q0)
     else:
         q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)
     counts = {name[2:]: int(s[_step.STATE_FIELDS.index(name)])

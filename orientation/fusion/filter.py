@@ -57,17 +57,18 @@ class FusionFilter:
         self._tare = _IDENTITY
 
     def tare(self, kind: str = "heading") -> None:
-        """Re-reference the output (the filter itself keeps estimating in its frame).
+        """Re-reference the output.
 
-        kind="heading": the current heading becomes zero (rotation about the vertical only);
-        kind="full": the current orientation becomes the identity.
-        q_out = T * q with T = twist_z(q)* or q* respectively."""
+        kind="heading": the current heading becomes zero: T = z(-yaw), yaw the azimuth of
+            the sensor x axis (the Z-Y-X Euler yaw, atan2(2(wz + xy), 1 - 2(y^2 + z^2)));
+        kind="full": the current orientation becomes the identity, T = q*.
+        The output is then q_out = T * q; the filter keeps estimating in its own frame."""
         w, x, y, z = _step.output(self._s)
         if kind == "full":
             self._tare = (w, -x, -y, -z)
         elif kind == "heading":
-            n = math.hypot(w, z)
-            self._tare = (w / n, 0.0, 0.0, -z / n) if n > 1e-12 else _IDENTITY
+            half = 0.5 * math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+            self._tare = (math.cos(half), 0.0, 0.0, -math.sin(half))
         else:
             raise ValueError(f'tare kind must be "heading" or "full", got {kind!r}')
 

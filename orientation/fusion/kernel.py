@@ -13,30 +13,37 @@ _run_compiled = _jit.njit(_step.run)
 COMPILED = _run_compiled is not None
 
 
-def _run_python(s, c, t, gyr, acc, mag, q_out, bias_out, sigma_out, flags_out):
+def _run_python(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, flags_out):
     """Fallback: the same step() on lists of floats, row by row."""
     s_list = s.tolist()
     c_list = c.tolist()
     t_list = t.tolist()
+    external = c_list[_step.C_BIAS_EXTERNAL] > 0.0
     for k, (g, a, m) in enumerate(zip(gyr.tolist(), acc.tolist(), mag.tolist())):
         dt = t_list[k] - t_list[k - 1] if k > 0 else 0.0
+        if external:
+            s_list[_step.B:_step.B + 3] = bias_in[k].tolist()
         _step.step(s_list, c_list, g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2], dt)
         q_out[k] = _step.output(s_list)
         bias_out[k] = s_list[_step.B:_step.B + 3]
         sigma_out[k] = [s_list[_step.P], s_list[_step.P + 3], s_list[_step.P + 5]]
-        flags_out[k] = (s_list[_step.REST], s_list[_step.MAG_DIST], s_list[_step.ACC_REJ])
+        flags_out[k] = (s_list[_step.REST], s_list[_step.MAG_DIST], s_list[_step.ACC_REJ],
+                        s_list[_step.HEADING_AGE])
     np.sqrt(np.maximum(sigma_out, 0.0), out=sigma_out)
     s[:] = s_list
 
 
-def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag):
+def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, bias_in=None):
     """Run rows of (t (N,), gyr, acc, mag (N, 3), NaN = missing) from state s (updated in
-    place) with coefficients c. Returns q (N, 4), bias (N, 3), bias_sigma (N, 3), flags (N, 3)."""
+    place) with coefficients c; bias_in (N, 3) rad/s is used when c sets bias_external.
+    Returns q (N, 4), bias (N, 3), bias_sigma (N, 3), flags (N, 4) (see step.run)."""
     n = len(t)
+    if bias_in is None:
+        bias_in = np.zeros((n if c[_step.C_BIAS_EXTERNAL] > 0.0 else 1, 3))
     q = np.empty((n, 4))
     bias = np.empty((n, 3))
     sigma = np.empty((n, 3))
-    flags = np.empty((n, 3))
+    flags = np.empty((n, 4))
     runner = _run_compiled if COMPILED else _run_python
-    runner(s, c, t, gyr, acc, mag, q, bias, sigma, flags)
+    runner(s, c, t, gyr, acc, mag, bias_in, q, bias, sigma, flags)
     return q, bias, sigma, flags

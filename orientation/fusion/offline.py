@@ -1,11 +1,80 @@
-"""Offline (acausal) fusion: placeholder until the forward-backward smoother lands."""
+"""Offline (acausal) fusion of a whole log: forward-backward passes and their fusion.
+
+1. Bias smoothing. A forward pass and a backward pass (time reversed: t -> -t, gyro
+   negated, so the reversed bias is -b) each estimate the bias with its standard
+   deviation; at each sample the two are fused by inverse variance per axis,
+       b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),
+   the fixed-interval smoothing of a random-walk state from its two filtered estimates.
+2. Orientation. Forward and backward passes are repeated with the smoothed bias given
+   (not re-estimated). Each pass's low-pass lags in its own direction of time, so the
+   two estimates err in opposite directions and their mean cancels the lag. With the
+   earth-frame difference e = q_b q_f* and its rotation vector r = 2 log e split into the
+   vertical part r_z (heading) and the horizontal part r_h (inclination),
+       q = exp((r_h / 2 + w_z r_z) / 2) q_f,        w_z = v_f / (v_f + v_b),
+   v = 1 + (heading_age / offline_heading_time)^2 the relative heading variance of a pass
+   that has gone heading_age seconds without a magnetometer correction (disturbances,
+   missing readings): the heading comes from the pass that saw the field most recently.
+   In imu mode the backward pass starts from the forward pass's last orientation and the
+   heading is the forward pass's (it is relative to the start); gyro mode returns the
+   forward pass with the smoothed bias.
+"""
 
 from __future__ import annotations
 
+import numpy as np
+
+from .. import quaternion as quat
 from .batch import run_online
 
-__all__ = ["run_offline"]
+__all__ = ["run_offline", "OFFLINE_HEADING_TIME"]
+
+# s: time without heading correction after which a pass's heading counts twice as uncertain.
+OFFLINE_HEADING_TIME = 2.0
 
 
-def run_offline(t, gyr, acc, mag, params, mode):
-    return run_online(t, gyr, acc, mag, params, mode)
+def _reverse(t, gyr, acc, mag):
+    return (-t[::-1].copy(), -gyr[::-1].copy(), acc[::-1].copy(), mag[::-1].copy())
+
+
+def _backward(t, gyr, acc, mag, params, mode, q0=None, bias=None):
+    """A causal pass over the reversed log; outputs flipped back to forward order."""
+    rev_bias = None if bias is None else -bias[::-1].copy()
+    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev_bias)
+    return q[::-1], -b[::-1], sigma[::-1], flags[::-1], s
+
+
+def smoothed_bias(b_f, s_f, b_b, s_b) -> np.ndarray:
+    """Inverse-variance fusion of two bias estimates (N, 3) with deviations (N, 3)."""
+    w_f = 1.0 / np.maximum(s_f, 1e-12) ** 2
+    w_b = 1.0 / np.maximum(s_b, 1e-12) ** 2
+    return (w_f * b_f + w_b * b_b) / (w_f + w_b)
+
+
+def combine(q_f, q_b, w_heading) -> np.ndarray:
+    """exp((r_h / 2 + w_heading r_z) / 2) q_f with r = 2 log(q_b q_f*) (see module doc)."""
+    r = quat.to_rotvec(quat.multiply(q_b, quat.conjugate(q_f)))
+    step = np.empty_like(r)
+    step[:, :2] = 0.5 * r[:, :2]
+    step[:, 2] = w_heading * r[:, 2]
+    return quat.multiply(quat.from_rotvec(step), q_f)
+
+
+def run_offline(t, gyr, acc, mag, params, mode, q0=None):
+    """Acausal estimate over arrays; returns (q, bias, bias_sigma, flags, final state)."""
+    _, b_f, s_f, _, _ = run_online(t, gyr, acc, mag, params, mode, q0)
+    _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
+    bias = smoothed_bias(b_f, s_f, b_b, s_b)
+    sigma = 1.0 / np.sqrt(1.0 / np.maximum(s_f, 1e-12) ** 2 + 1.0 / np.maximum(s_b, 1e-12) ** 2)
+    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, bias)
+    if mode == "gyro" or len(t) == 0:
+        return q_f, bias, sigma, flags_f, state
+    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], bias)
+    if mode == "imu":
+        w_heading = np.zeros(len(t))
+    else:
+        v_f = 1.0 + (flags_f[:, 3] / OFFLINE_HEADING_TIME) ** 2
+        v_b = 1.0 + (flags_b[:, 3] / OFFLINE_HEADING_TIME) ** 2
+        w_heading = v_f / (v_f + v_b)
+    flags = flags_f.copy()
+    flags[:, 1] = np.minimum(flags_f[:, 1], flags_b[:, 1])  # disturbed as seen from both sides
+    return combine(q_f, q_b, w_heading), bias, sigma, flags, state

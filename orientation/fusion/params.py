@@ -55,6 +55,9 @@ class FusionParams:
             correction during motion, for a correlation time of ``tau_acc``.
         bias_sigma_rest_dps: deg/s, noise of the low-passed rate at rest, for a
             correlation time of ``rest_tau``.
+        bias_sigma_mag_dps: deg/s, noise of the vertical bias seen through the heading
+            correction, for a correlation time of ``tau_mag`` (0: the magnetometer does
+            not inform the bias).
         bias_clip_dps: deg/s, the estimate is clipped to +-this per axis.
         bias_motion: estimate the bias during motion (else only at rest).
     Rest detection:
@@ -90,6 +93,7 @@ class FusionParams:
     bias_sigma_drift_dps: float = 0.1
     bias_sigma_motion_dps: float = 0.1
     bias_sigma_rest_dps: float = 0.03
+    bias_sigma_mag_dps: float = 0.5
     bias_clip_dps: float = 2.0
     bias_motion: bool = True
 

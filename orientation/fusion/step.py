@@ -73,7 +73,9 @@ STATE_FIELDS = (
     "acc_age",                               # s since that reading
     "acc_raw_x", "acc_raw_y", "acc_raw_z",   # last accepted accelerometer, sensor frame
     "rest_time", "rest",
-    "mag_age", "mag_n", "mag_corrections",
+    "mag_age", "mag_n", "mag_corrections", "heading_age",
+    "hlp_20", "hlp_21", "hlp_22", "hlp_b",   # first-order low-pass (gain of the heading
+                                             # filter) of row z of R6 and of (R6 b)_z
     "norm_lp", "dip_lp", "ref_norm", "ref_dip", "ref_state",
     "undisturbed_time", "reject_time", "cand_norm", "cand_dip", "cand_time", "mag_disturbed",
     "seen_gyr", "seen_acc", "seen_mag", "acc_rejected", "coef_dt",
@@ -95,13 +97,13 @@ COEF_FIELDS = (
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
-    "bias_sigma_rest", "bias_clip", "bias_motion",
+    "bias_sigma_rest", "bias_sigma_mag", "bias_clip", "bias_motion", "bias_external",
     "rest_tau", "rest_min_time", "rest_th_gyr", "rest_th_acc", "max_dt",
     # derived from the above and the interval dt (see ``refresh``)
     "dt",
     "acc_b0", "acc_b1", "acc_b2", "acc_a1", "acc_a2",
     "rest_b0", "rest_b1", "rest_b2", "rest_a1", "rest_a2",
-    "bias_q", "bias_r_motion", "bias_r_rest",
+    "bias_q", "bias_r_motion", "bias_r_rest", "bias_r_mag",
 )
 
 _S = {name: k for k, name in enumerate(STATE_FIELDS)}
@@ -115,6 +117,7 @@ ACC_I = _S["acc_i_x"]; ACC_AGE = _S["acc_age"]; ALP = _S["alp_x_x1"]; RLP = _S["
 RBLP = _S["rblp_x_x1"]; ACC_RAW = _S["acc_raw_x"]; RG = _S["rg_x_x1"]; RA = _S["ra_x_x1"]
 REST_TIME = _S["rest_time"]; REST = _S["rest"]
 MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; MAG_CORR = _S["mag_corrections"]
+HEADING_AGE = _S["heading_age"]; HLP = _S["hlp_20"]
 NORM_LP = _S["norm_lp"]; DIP_LP = _S["dip_lp"]; REF_NORM = _S["ref_norm"]; REF_DIP = _S["ref_dip"]
 REF_STATE = _S["ref_state"]; UNDIST_T = _S["undisturbed_time"]; REJECT_T = _S["reject_time"]
 CAND_NORM = _S["cand_norm"]; CAND_DIP = _S["cand_dip"]; CAND_T = _S["cand_time"]
@@ -137,10 +140,12 @@ C_MAG_NEW_FIRST_T = _C["mag_new_first_time"]; C_MAG_NEW_GYR = _C["mag_new_min_gy
 C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]; C_BIAS_FORGET = _C["bias_forgetting_time"]
 C_BIAS_DRIFT = _C["bias_sigma_drift"]; C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
 C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]; C_BIAS_CLIP = _C["bias_clip"]
+C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]; C_BIAS_EXTERNAL = _C["bias_external"]
 C_BIAS_MOTION = _C["bias_motion"]; C_REST_TAU = _C["rest_tau"]; C_REST_MIN_T = _C["rest_min_time"]
 C_REST_TH_GYR = _C["rest_th_gyr"]; C_REST_TH_ACC = _C["rest_th_acc"]; C_MAX_DT = _C["max_dt"]
 C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
 C_BIAS_Q = _C["bias_q"]; C_BIAS_R_MOTION = _C["bias_r_motion"]; C_BIAS_R_REST = _C["bias_r_rest"]
+C_BIAS_R_MAG = _C["bias_r_mag"]
 
 # Relative change of the sample interval after which the coefficients are recomputed.
 DT_TOLERANCE = 0.01
@@ -247,6 +252,7 @@ def refresh(c, dt):
     c[C_BIAS_Q] = c[C_BIAS_DRIFT] * c[C_BIAS_DRIFT] / c[C_BIAS_FORGET]
     c[C_BIAS_R_MOTION] = c[C_BIAS_MOTION_SIGMA] * c[C_BIAS_MOTION_SIGMA] * c[C_TAU_ACC]
     c[C_BIAS_R_REST] = c[C_BIAS_REST_SIGMA] * c[C_BIAS_REST_SIGMA] * c[C_REST_TAU]
+    c[C_BIAS_R_MAG] = c[C_BIAS_MAG_SIGMA] * c[C_BIAS_MAG_SIGMA] * c[C_TAU_MAG]
 
 
 @_jitable
@@ -317,6 +323,13 @@ def r6_rows(s):
     w, x, y, z = qmul(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[QG], s[QG + 1], s[QG + 2], s[QG + 3])
     return (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
             2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x))
+
+
+@_jitable
+def r6_row_z(s):
+    """Row z of the rotation matrix of q6 = q_a q_g (sensor -> E6)."""
+    w, x, y, z = qmul(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[QG], s[QG + 1], s[QG + 2], s[QG + 3])
+    return 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)
 
 
 @_jitable
@@ -395,7 +408,7 @@ def correct_inclination(s, c, dt):
     rby = butterworth(s, RBLP + 4, c, C_ACC_BW, r10 * bx + r11 * by + r12 * bz)
     nx, ny, nz = qrot(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], lx, ly, lz)
     rx, ry = align_inclination(s, nx, ny, nz)
-    if c[C_BIAS_MOTION] > 0.0 and s[REST] == 0.0:
+    if c[C_BIAS_MOTION] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0 and s[REST] == 0.0:
         # innovation y - C b with y = -r / dt + LP(R6 b)_xy, C = LP(R6)_xy
         e0 = -rx / dt + rbx - (c00 * bx + c01 * by + c02 * bz)
         e1 = -ry / dt + rby - (c10 * bx + c11 * by + c12 * bz)
@@ -604,15 +617,56 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
             s[N_MAG_REJECTED] += 1.0
             return
     target = 0.5 * math.pi - math.atan2(ey, ex)
+    s[HEADING_AGE] = 0.0
+    r20, r21, r22 = r6_row_z(s)
     if s[SEEN_MAG] == 0.0:
         s[SEEN_MAG] = 1.0
         s[DELTA] = wrap(target)
         s[MAG_CORR] = 1.0
+        s[HLP] = r20
+        s[HLP + 1] = r21
+        s[HLP + 2] = r22
+        s[HLP + 3] = r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2]
         return
     # gain for the time since the last reading, at least a running mean while starting
-    k = max(1.0 - math.exp(-dtm / c[C_TAU_MAG]), 1.0 / (s[MAG_CORR] + 1.0))
+    k_tau = 1.0 - math.exp(-dtm / c[C_TAU_MAG])
+    k = max(k_tau, 1.0 / (s[MAG_CORR] + 1.0))
     s[MAG_CORR] += 1.0
-    s[DELTA] = wrap(s[DELTA] + k * wrap(target - s[DELTA]))
+    e = wrap(target - s[DELTA])
+    s[DELTA] = wrap(s[DELTA] + k * e)
+    # Vertical bias through the heading correction, as for the inclination: the E6 frame
+    # turns by (R6 db)_z, which the heading filter (first-order, gain k) undoes at the
+    # rate k e / dtm; row z of R6 and (R6 b)_z pass through the same first-order filter.
+    s[HLP] += k * (r20 - s[HLP])
+    s[HLP + 1] += k * (r21 - s[HLP + 1])
+    s[HLP + 2] += k * (r22 - s[HLP + 2])
+    s[HLP + 3] += k * (r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2] - s[HLP + 3])
+    if (c[C_BIAS_MAG_SIGMA] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0 and s[REST] == 0.0
+            and k == k_tau and dtm > 0.0):
+        c0, c1, c2 = s[HLP], s[HLP + 1], s[HLP + 2]
+        innovation = -k * e / dtm + s[HLP + 3] - (c0 * s[B] + c1 * s[B + 1] + c2 * s[B + 2])
+        kalman_update1(s, c0, c1, c2, innovation, c[C_BIAS_R_MAG] / dtm)
+        clip_bias(s, c)
+
+
+@_jitable
+def kalman_update1(s, c0, c1, c2, e, r):
+    """Bias update with one measurement row C = (c0, c1, c2), innovation e, noise r."""
+    pxx, pxy, pxz, pyy, pyz, pzz = s[P], s[P + 1], s[P + 2], s[P + 3], s[P + 4], s[P + 5]
+    ux = pxx * c0 + pxy * c1 + pxz * c2
+    uy = pxy * c0 + pyy * c1 + pyz * c2
+    uz = pxz * c0 + pyz * c1 + pzz * c2
+    inv = 1.0 / (c0 * ux + c1 * uy + c2 * uz + r)
+    kx, ky, kz = ux * inv, uy * inv, uz * inv
+    s[B] += kx * e
+    s[B + 1] += ky * e
+    s[B + 2] += kz * e
+    s[P] = pxx - kx * ux
+    s[P + 1] = pxy - kx * uy
+    s[P + 2] = pxz - kx * uz
+    s[P + 3] = pyy - ky * uy
+    s[P + 4] = pyz - ky * uz
+    s[P + 5] = pzz - kz * uz
 
 
 @_jitable
@@ -651,23 +705,31 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
     if dt > 0.0:
         lx, ly, lz = detect_rest(s, c, gx, gy, gz, gyr_ok, dt)
         predict_bias(s, c, dt)
-        if s[REST] > 0.0:
+        if s[REST] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0:
             kalman_update_direct(s, lx, ly, lz, c[C_BIAS_R_REST] / dt)
         clip_bias(s, c)
 
     if c[C_USE_MAG] > 0.0:
         correct_heading(s, c, mx, my, mz, gx, gy, gz)
         s[MAG_AGE] += dt
+        s[HEADING_AGE] += dt
 
 
 @_jitable
-def run(s, c, t, gyr, acc, mag, q_out, bias_out, sigma_out, flags_out):
+def run(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, flags_out):
     """Batch loop: step through rows k of t (N,), gyr/acc/mag (N, 3) (NaN = missing),
     writing q_out (N, 4), bias_out (N, 3) rad/s, sigma_out (N, 3) rad/s and flags_out
-    (N, 3) = (rest, mag_disturbed, acc_rejected). dt of row 0 is 0 (initialisation)."""
+    (N, 4) = (rest, mag_disturbed, acc_rejected, heading_age s). dt of row 0 is 0
+    (initialisation). With c[bias_external] set, the bias is taken from bias_in (N, 3)
+    instead of being estimated."""
     n = t.shape[0]
+    external = c[C_BIAS_EXTERNAL] > 0.0
     for k in range(n):
         dt = t[k] - t[k - 1] if k > 0 else 0.0
+        if external:
+            s[B] = bias_in[k, 0]
+            s[B + 1] = bias_in[k, 1]
+            s[B + 2] = bias_in[k, 2]
         step(s, c, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
              mag[k, 0], mag[k, 1], mag[k, 2], dt)
         w, x, y, z = output(s)
@@ -684,3 +746,4 @@ def run(s, c, t, gyr, acc, mag, q_out, bias_out, sigma_out, flags_out):
         flags_out[k, 0] = s[REST]
         flags_out[k, 1] = s[MAG_DIST]
         flags_out[k, 2] = s[ACC_REJ]
+        flags_out[k, 3] = s[HEADING_AGE]
