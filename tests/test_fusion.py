@@ -122,7 +122,7 @@ def test_heading_follows_field_without_disturbance_detector_triggering():
 
 
 def test_static_zero_rate_corrects_a_wrong_state():
-    t = np.arange(0, 80, 0.01)
+    t = np.arange(0, 30 + 8 * FusionParams().tau_mag, 0.01)
     truth = quat.from_euler_zyx([0.5, -0.3, 0.2])
     q = np.tile(truth, (len(t), 1))
     batch = simulate(q, t)
@@ -142,8 +142,9 @@ def test_static_zero_rate_corrects_a_wrong_state():
         errs.append(error_angles(np.array(f.q), truth))
     assert deg(errs[1000].inclination) < 3.0  # the tilt low-pass (tau_acc = 3 s) settling
     assert deg(errs[3000].inclination) < 0.01
-    assert deg(errs[3000].heading) < 10.0  # first order, tau_mag = 9 s, from 65 deg
-    assert deg(errs[-1].total) < 0.1
+    heading = deg(np.array([e.heading for e in errs[3000:]]))
+    assert np.all(np.diff(heading) <= 1e-9)  # first-order convergence, tau_mag
+    assert heading[-1] < 0.1
 
 
 @pytest.mark.parametrize("roll", [math.pi, math.pi - 1e-9, 0.999 * math.pi])
@@ -212,7 +213,7 @@ def test_acc_max_dev_rejects_shocks():
 
 
 def test_multi_rate_mag_every_tenth_sample():
-    t = np.arange(0, 60, 0.005)
+    t = np.arange(0, 120, 0.005)
     q = wobble(t, yaw_rate=0.2, amp=0.3)
     b = simulate(q, t, bias=[0.0, 0.0, 0.004])
     acc, mag = b.acc.copy(), b.mag.copy()
@@ -222,7 +223,7 @@ def test_multi_rate_mag_every_tenth_sample():
     assert r.mode == "marg"
     assert r.counts["mag_missing"] == len(t) - len(t[::10])
     err = error_angles(r.q, q)
-    assert deg(np.max(err.total[t > 40])) < 0.5
+    assert deg(np.max(err.total[t > 100])) < 0.5
     assert abs(r.bias[-1, 2] - 0.004) < np.radians(0.05)
     full = fuse(b, mode="marg")  # the same at the full rate of both sensors
     assert deg(np.max(quat.angle_between(r.q, full.q)[t > 10])) < 0.01

@@ -1,12 +1,12 @@
 """Offline (acausal) fusion of a whole log: forward-backward passes and their fusion.
 
 1. Bias smoothing. A forward pass and a backward pass (time reversed: t -> -t, gyro
-   negated, so the reversed bias is -b) each estimate the bias with its standard
+   negated and shifted by one row, so the reversed bias is -b) each estimate the bias with its standard
    deviation; at each sample the two are fused by inverse variance per axis,
        b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),
    the fixed-interval smoothing of a random-walk state from its two filtered estimates.
 2. Orientation. Forward and backward passes are repeated with the smoothed bias given
-   (not re-estimated). Each pass's low-pass lags in its own direction of time, so the
+   (not re-estimated) and the heading time constant tau_mag_offline. Each pass's low-pass lags in its own direction of time, so the
    two estimates err in opposite directions and their mean cancels the lag. With the
    earth-frame difference e = q_b q_f* and its rotation vector r = 2 log e split into the
    vertical part r_z (heading) and the horizontal part r_h (inclination),
@@ -21,19 +21,21 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from .. import quaternion as quat
 from .batch import run_online
 
-__all__ = ["run_offline", "OFFLINE_HEADING_TIME"]
-
-# s: time without heading correction after which a pass's heading counts twice as uncertain.
-OFFLINE_HEADING_TIME = 2.0
+__all__ = ["run_offline", "smoothed_bias", "combine"]
 
 
 def _reverse(t, gyr, acc, mag):
-    return (-t[::-1].copy(), -gyr[::-1].copy(), acc[::-1].copy(), mag[::-1].copy())
+    """The log in reversed time. Gyro row k holds the rate over (t[k-1], t[k]], so reversed
+    row j (time -t[N-1-j]) must carry -gyr[N-j], the rate over the interval it closes."""
+    gyr_r = -np.concatenate((gyr[-1:], gyr[:0:-1]))
+    return (-t[::-1].copy(), gyr_r, acc[::-1].copy(), mag[::-1].copy())
 
 
 def _backward(t, gyr, acc, mag, params, mode, q0=None, bias=None):
@@ -65,15 +67,16 @@ def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
     bias = smoothed_bias(b_f, s_f, b_b, s_b)
     sigma = 1.0 / np.sqrt(1.0 / np.maximum(s_f, 1e-12) ** 2 + 1.0 / np.maximum(s_b, 1e-12) ** 2)
-    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, bias)
+    final = dataclasses.replace(params, tau_mag=params.tau_mag_offline)
+    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, final, mode, q0, bias)
     if mode == "gyro" or len(t) == 0:
         return q_f, bias, sigma, flags_f, state
-    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], bias)
+    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, final, mode, q_f[-1], bias)
     if mode == "imu":
         w_heading = np.zeros(len(t))
     else:
-        v_f = 1.0 + (flags_f[:, 3] / OFFLINE_HEADING_TIME) ** 2
-        v_b = 1.0 + (flags_b[:, 3] / OFFLINE_HEADING_TIME) ** 2
+        v_f = 1.0 + (flags_f[:, 3] / params.offline_heading_time) ** 2
+        v_b = 1.0 + (flags_b[:, 3] / params.offline_heading_time) ** 2
         w_heading = v_f / (v_f + v_b)
     flags = flags_f.copy()
     flags[:, 1] = np.minimum(flags_f[:, 1], flags_b[:, 1])  # disturbed as seen from both sides

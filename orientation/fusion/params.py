@@ -58,6 +58,9 @@ class FusionParams:
         bias_sigma_mag_dps: deg/s, noise of the vertical bias seen through the heading
             correction, for a correlation time of ``tau_mag`` (0: the magnetometer does
             not inform the bias).
+        gyro_scale_sigma: relative scale-factor uncertainty of the gyro (1 = 100 %); it adds
+            (gyro_scale_sigma |w|)^2 to the variances of the motion bias measurements, so
+            fast rotations inform the bias less.
         bias_clip_dps: deg/s, the estimate is clipped to +-this per axis.
         bias_motion: estimate the bias during motion (else only at rest).
     Rest detection:
@@ -65,6 +68,11 @@ class FusionParams:
         rest_min_time: s, the conditions must hold this long.
         rest_th_gyr_dps: deg/s, bound on the rate and its deviation from its low-pass.
         rest_th_acc: m/s^2, bound on the accelerometer's deviation from its low-pass.
+    Offline (fuse(..., offline=True)):
+        tau_mag_offline: s, heading time constant of the final forward and backward passes,
+            which run with the smoothed (known) bias, so the gyro can bridge longer.
+        offline_heading_time: s, a pass that has gone this long without a heading
+            correction counts its heading twice as uncertain when the passes are merged.
     Timing:
         max_dt: s, longer sample intervals are gaps: the gyro step is skipped and counted.
     """
@@ -75,7 +83,7 @@ class FusionParams:
     gravity: float = 9.81
     acc_hold_time: float = 1.0
 
-    tau_mag: float = 9.0
+    tau_mag: float = 20.0
     mag_min_norm: float = 1.0
     mag_current_tau: float = 0.05
     mag_ref_tau: float = 20.0
@@ -94,6 +102,7 @@ class FusionParams:
     bias_sigma_motion_dps: float = 0.1
     bias_sigma_rest_dps: float = 0.03
     bias_sigma_mag_dps: float = 0.5
+    gyro_scale_sigma: float = 0.0
     bias_clip_dps: float = 2.0
     bias_motion: bool = True
 
@@ -101,6 +110,9 @@ class FusionParams:
     rest_min_time: float = 1.5
     rest_th_gyr_dps: float = 2.0
     rest_th_acc: float = 0.5
+
+    tau_mag_offline: float = 45.0
+    offline_heading_time: float = 2.0
 
     max_dt: float = 0.5
 
@@ -110,7 +122,7 @@ class FusionParams:
                 continue
             if not (value == value and value >= 0.0):
                 raise ValueError(f"FusionParams.{name} must be a number >= 0, got {value!r}")
-        for name in ("tau_acc", "tau_mag", "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt",
+        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time", "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt",
                      "bias_forgetting_time"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FusionParams.{name} must be > 0")

@@ -97,7 +97,8 @@ COEF_FIELDS = (
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
-    "bias_sigma_rest", "bias_sigma_mag", "bias_clip", "bias_motion", "bias_external",
+    "bias_sigma_rest", "bias_sigma_mag", "gyro_scale_sigma", "bias_clip", "bias_motion",
+    "bias_external",
     "rest_tau", "rest_min_time", "rest_th_gyr", "rest_th_acc", "max_dt",
     # derived from the above and the interval dt (see ``refresh``)
     "dt",
@@ -141,6 +142,7 @@ C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]; C_BIAS_FORGET = _C["bias_forgetting_t
 C_BIAS_DRIFT = _C["bias_sigma_drift"]; C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
 C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]; C_BIAS_CLIP = _C["bias_clip"]
 C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]; C_BIAS_EXTERNAL = _C["bias_external"]
+C_GYRO_SCALE_SIGMA = _C["gyro_scale_sigma"]
 C_BIAS_MOTION = _C["bias_motion"]; C_REST_TAU = _C["rest_tau"]; C_REST_MIN_T = _C["rest_min_time"]
 C_REST_TH_GYR = _C["rest_th_gyr"]; C_REST_TH_ACC = _C["rest_th_acc"]; C_MAX_DT = _C["max_dt"]
 C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
@@ -390,8 +392,11 @@ def accept_accelerometer(s, c, ax, ay, az):
 
 
 @_jitable
-def correct_inclination(s, c, dt):
-    """Low-pass a_I, align q_a with it, and update the bias from the correction rate."""
+def correct_inclination(s, c, dt, rate2):
+    """Low-pass a_I, align q_a with it, and update the bias from the correction rate.
+
+    rate2: squared bias-corrected rate (rad/s)^2; scale-factor errors of the gyro look like
+    a bias proportional to it, so the measurement variance is sigma_motion^2 + (s |w|)^2."""
     lx = butterworth(s, ALP, c, C_ACC_BW, s[ACC_I])
     ly = butterworth(s, ALP + 4, c, C_ACC_BW, s[ACC_I + 1])
     lz = butterworth(s, ALP + 8, c, C_ACC_BW, s[ACC_I + 2])
@@ -412,7 +417,9 @@ def correct_inclination(s, c, dt):
         # innovation y - C b with y = -r / dt + LP(R6 b)_xy, C = LP(R6)_xy
         e0 = -rx / dt + rbx - (c00 * bx + c01 * by + c02 * bz)
         e1 = -ry / dt + rby - (c10 * bx + c11 * by + c12 * bz)
-        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, c[C_BIAS_R_MOTION] / dt)
+        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * rate2
+        r = (c[C_BIAS_R_MOTION] + scale2 * c[C_TAU_ACC]) / dt
+        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, r)
 
 
 @_jitable
@@ -645,7 +652,8 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
             and k == k_tau and dtm > 0.0):
         c0, c1, c2 = s[HLP], s[HLP + 1], s[HLP + 2]
         innovation = -k * e / dtm + s[HLP + 3] - (c0 * s[B] + c1 * s[B + 1] + c2 * s[B + 2])
-        kalman_update1(s, c0, c1, c2, innovation, c[C_BIAS_R_MAG] / dtm)
+        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * (rx * rx + ry * ry + rz * rz)
+        kalman_update1(s, c0, c1, c2, innovation, (c[C_BIAS_R_MAG] + scale2 * c[C_TAU_MAG]) / dtm)
         clip_bias(s, c)
 
 
@@ -699,7 +707,8 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         if accept_accelerometer(s, c, ax, ay, az) and s[SEEN_ACC] == 0.0:
             start_accelerometer(s, c, ax, ay, az)
         elif dt > 0.0 and s[SEEN_ACC] > 0.0 and s[ACC_AGE] <= c[C_ACC_HOLD]:
-            correct_inclination(s, c, dt)
+            rx, ry, rz = gx - s[B], gy - s[B + 1], gz - s[B + 2]
+            correct_inclination(s, c, dt, rx * rx + ry * ry + rz * rz if gyr_ok else 0.0)
         s[ACC_AGE] += dt
 
     if dt > 0.0:
