@@ -77,7 +77,6 @@ class GyroIntegrator:
     """Streaming q <- q * exp(w dt / 2); holds the orientation (w, x, y, z)."""
 
     __slots__ = ("w", "x", "y", "z")
-    mode = "gyro"  # relative orientation: nothing absolute, the start is the identity
 
     def __init__(self, q0=(1.0, 0.0, 0.0, 0.0)) -> None:
         self.reset(q0)
@@ -94,10 +93,6 @@ class GyroIntegrator:
     def q(self) -> tuple[float, float, float, float]:
         """The current orientation (w, x, y, z), sensor-to-earth."""
         return (self.w, self.x, self.y, self.z)
-
-    def step(self, sample, dt: float) -> None:
-        """Estimator interface: integrate ``sample.gyr`` over dt seconds."""
-        self.update(sample.gyr, dt)
 
     def update(self, gyr, dt: float) -> None:
         """Integrate one sample: rate gyr = (x, y, z) rad/s (sensor frame) held for dt seconds."""

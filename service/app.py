@@ -4,6 +4,10 @@
     GET /orientation   the latest estimate (JSON, see service.state), 503 before the first sample
     GET /stream        the estimate as a live Server-Sent Events stream (?hz=30 caps the rate)
     GET /health        liveness, source status, sample and drop counters
+    POST /reset        restart the estimator (it re-initialises from the next samples)
+    POST /tare         ?kind=heading: the current heading becomes zero;
+                       ?kind=full: the current orientation becomes the identity
+    DELETE /tare       remove the tare offset
     GET /docs          the OpenAPI page
 
 The orientation document is rendered once per estimator update, so a request
@@ -15,6 +19,8 @@ from __future__ import annotations
 import asyncio
 from contextlib import asynccontextmanager
 from importlib import resources
+
+from typing import Literal
 
 from fastapi import FastAPI, Query
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
@@ -42,6 +48,14 @@ class EulerModel(BaseModel):
     convention: str = Field(EULER_CONVENTION, description="rotation sequence")
 
 
+class DiagnosticsModel(BaseModel):
+    gyro_bias_rad_s: list[float] = Field(description="estimated gyro bias (x, y, z), rad/s, sensor frame")
+    gyro_bias_sigma_rad_s: list[float] = Field(description="its standard deviation per axis, rad/s")
+    rest: bool = Field(description="the device is at rest")
+    mag_disturbed: bool = Field(description="a magnetic disturbance is being rejected")
+    acc_rejected: bool = Field(description="the last accelerometer reading was rejected")
+
+
 class OrientationModel(BaseModel):
     t: float = Field(description="time of the last sample, s, on the source's clock")
     quaternion: QuaternionModel
@@ -52,6 +66,13 @@ class OrientationModel(BaseModel):
     source: str = Field(description="source kind")
     samples: int = Field(description="samples integrated so far")
     rate_hz: float | None = Field(description="measured sample rate, Hz")
+    diagnostics: DiagnosticsModel
+
+
+_ESTIMATE_RESPONSES = {
+    200: {"model": OrientationModel, "description": "the latest estimate"},
+    503: {"description": "no sample received yet"},
+}
 
 
 _PAGE = resources.files("service").joinpath("static/index.html").read_text(encoding="utf-8")
@@ -96,16 +117,16 @@ def create_app(tracker: Tracker) -> FastAPI:
         lifespan=lifespan,
     )
 
-    @app.get(
-        "/orientation",
-        response_class=Response,
-        responses={200: {"model": OrientationModel, "description": "latest estimate"}, 503: {"description": "no sample yet"}},
-    )
-    async def orientation() -> Response:
+    def orientation_response() -> Response:
         state = tracker.state
         if state is None:
             return JSONResponse({"detail": "no sample received yet", "health": "/health"}, status_code=503)
         return Response(state.json_bytes, media_type="application/json")
+
+    @app.get("/orientation", response_class=Response, responses=_ESTIMATE_RESPONSES)
+    async def orientation() -> Response:
+        """The latest estimate: unit quaternion (w, x, y, z), sensor-to-earth (ENU), and Euler angles."""
+        return orientation_response()
 
     @app.get(
         "/stream",
@@ -119,6 +140,24 @@ def create_app(tracker: Tracker) -> FastAPI:
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def page() -> HTMLResponse:
         return HTMLResponse(_PAGE)
+
+    @app.post("/reset", responses=_ESTIMATE_RESPONSES)
+    def reset() -> Response:
+        """Restart the estimator; the estimate re-initialises from the next samples (and clears a tare)."""
+        tracker.command(lambda estimator: estimator.reset())
+        return orientation_response()
+
+    @app.post("/tare", responses=_ESTIMATE_RESPONSES)
+    def tare(kind: Literal["heading", "full"] = Query("heading", description="heading: zero the yaw; full: make the current orientation the reference")) -> Response:
+        """Re-reference the output; the estimator keeps running in its own frame."""
+        tracker.command(lambda estimator: estimator.tare(kind))
+        return orientation_response()
+
+    @app.delete("/tare", responses=_ESTIMATE_RESPONSES)
+    def clear_tare() -> Response:
+        """Remove the tare offset: the output is in the estimator's frame again."""
+        tracker.command(lambda estimator: estimator.clear_tare())
+        return orientation_response()
 
     @app.get("/health")
     async def health() -> dict:

@@ -1,72 +1,41 @@
-"""The ``imutrack`` command.
+"""The ``imutrack`` command: one entry point, a subcommand per job.
 
-    imutrack serve [--source URL] [--host 127.0.0.1] [--port 8000]
+    imutrack serve     [--source URL] [--mode auto] [--host 127.0.0.1] [--port 8000]
+    imutrack simulate  [--profile random] [--protocol P --pty | --output LOG.csv]
+    imutrack record    --source URL -o LOG.csv [--duration S] [--raw CAPTURE.bin]
+    imutrack estimate  LOG -o OUT.csv [--mode auto] [--offline] [--compare] [--plot PNG]
 
-Source URLs are listed in service.sources (default: the simulated IMU).
+Source URLs are listed in service.sources. Errors are one line on stderr and exit
+status 2; a requested stop (Ctrl-C, SIGTERM) exits with status 0.
 """
 
 from __future__ import annotations
 
 import argparse
-import signal
-import socket
 import sys
 
-from orientation.integrate import GyroIntegrator
-
-from .sources import SourceUrlError, open_source
+from .commands import estimate, record, serve, simulate
+from .commands.common import CommandError
+from .sources import SourceUrlError
 
 __all__ = ["main"]
-
-
-def _serve(args: argparse.Namespace) -> int:
-    import uvicorn
-
-    from .app import create_app
-    from .tracker import Tracker
-
-    try:
-        source = open_source(args.source)
-    except SourceUrlError as exc:
-        print(f"imutrack serve: {exc}", file=sys.stderr)
-        return 2
-    tracker = Tracker(source, GyroIntegrator())
-    # Bind here, so that --port 0 picks a free port and the real one is printed.
-    try:
-        sock = socket.create_server((args.host, args.port))
-    except OSError as exc:
-        print(f"imutrack serve: cannot listen on {args.host}:{args.port}: {exc.strerror}", file=sys.stderr)
-        return 2
-    host, port = sock.getsockname()[:2]
-    print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /orientation, /health, /docs)", flush=True)
-    # Live streams never end by themselves: give them 2 s to go when the server stops.
-    config = uvicorn.Config(create_app(tracker), log_level=args.log_level, access_log=False, timeout_graceful_shutdown=2)
-    # uvicorn shuts down gracefully on SIGINT/SIGTERM and then re-raises the signal
-    # to the handlers that were there before; make those a no-op so that a requested
-    # stop ends the command with status 0 instead of a KeyboardInterrupt.
-    for stop_signal in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(stop_signal, lambda *_: None)
-    uvicorn.Server(config).run(sockets=[sock])
-    print("imutrack: stopped", flush=True)
-    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imutrack", description="Real-time orientation tracking for phones and IMUs.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    serve = commands.add_parser("serve", help="track a source and serve its orientation over HTTP")
-    serve.add_argument("--source", default="sim", help="source URL (default: sim, the simulated IMU)")
-    serve.add_argument("--host", default="127.0.0.1", help="address to listen on (default: 127.0.0.1)")
-    serve.add_argument("--port", type=int, default=8000, help="TCP port (default: 8000; 0 picks a free one)")
-    serve.add_argument("--log-level", default="warning", choices=["critical", "error", "warning", "info", "debug"])
-    serve.set_defaults(run=_serve)
+    for command in (serve, simulate, record, estimate):
+        command.add_parser(commands)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return args.run(args)
+    try:
+        return args.run(args)
+    except (CommandError, SourceUrlError) as exc:
+        print(f"imutrack {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
     sim                                   the simulated IMU (profile "random", 200 Hz)
     sim:PROFILE?rate=200&seed=0&speed=1   a given motion profile, rate (Hz), seed, speed
+    replay:FILE?speed=1&loop=false        a recorded log, paced by its timestamps
+                                          (speed=max: as fast as possible; format=, sort=)
 """
 
 from __future__ import annotations
@@ -51,7 +53,19 @@ def _open_sim(target: str, options: dict[str, str], url: str) -> Source:
         raise SourceUrlError(f"{url}: {exc}") from None
 
 
-_OPENERS = {"sim": _open_sim}
+def _open_replay(target: str, options: dict[str, str], url: str) -> Source:
+    from drivers.logs import LogFormatError, MissingDependencyError
+    from drivers.replay import ReplaySource, parse_replay_url
+
+    try:
+        return ReplaySource(**parse_replay_url(url))
+    except (LogFormatError, MissingDependencyError, ValueError) as exc:
+        raise SourceUrlError(str(exc)) from None
+    except OSError as exc:
+        raise SourceUrlError(f"{target}: {exc.strerror or exc}") from None
+
+
+_OPENERS = {"sim": _open_sim, "replay": _open_replay}
 
 
 def open_source(url: str) -> Source:

@@ -9,8 +9,10 @@ Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
      "quaternion": {"w": .., "x": .., "y": .., "z": ..},
      "euler_deg": {"roll": .., "pitch": .., "yaw": ..,
                    "convention": "ZYX intrinsic (yaw, pitch, roll)"},
-     "frame": "ENU", "mode": "gyro", "absolute": "...",
-     "source": "sim", "samples": 2469, "rate_hz": 200.0}
+     "frame": "ENU", "mode": "marg", "absolute": "...",   # what the mode makes absolute
+     "source": "sim", "samples": 2469, "rate_hz": 200.0,
+     "diagnostics": {"gyro_bias_rad_s": [..], "gyro_bias_sigma_rad_s": [..],
+                     "rest": false, "mag_disturbed": false, "acc_rejected": false}}
 """
 
 from __future__ import annotations
@@ -22,16 +24,9 @@ import numpy as np
 
 from orientation import quaternion as quat
 
-__all__ = ["EULER_CONVENTION", "MODE_MEANING", "OrientationState"]
+__all__ = ["EULER_CONVENTION", "OrientationState"]
 
 EULER_CONVENTION = "ZYX intrinsic (yaw, pitch, roll)"
-
-#: What each estimator mode makes absolute (the rest is relative to the start).
-MODE_MEANING = {
-    "gyro": "nothing: orientation relative to the first sample",
-    "imu": "tilt (roll, pitch) against gravity; yaw relative to the start",
-    "marg": "tilt and heading: yaw against magnetic north, earth frame ENU",
-}
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,8 +40,18 @@ class OrientationState:
 
     @classmethod
     def render(
-        cls, t: float, q: tuple[float, float, float, float], *, mode: str, source: str, samples: int, rate_hz: float | None
+        cls,
+        t: float,
+        q: tuple[float, float, float, float],
+        *,
+        mode: str,
+        absolute: str,
+        source: str,
+        samples: int,
+        rate_hz: float | None,
+        diagnostics: dict | None = None,
     ) -> "OrientationState":
+        """Build the document of one estimate; ``diagnostics`` as FusionFilter.diagnostics() gives them."""
         w, x, y, z = q
         yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q)).tolist()
         document = {
@@ -55,9 +60,17 @@ class OrientationState:
             "euler_deg": {"roll": roll, "pitch": pitch, "yaw": yaw, "convention": EULER_CONVENTION},
             "frame": "ENU",
             "mode": mode,
-            "absolute": MODE_MEANING[mode],
+            "absolute": absolute,
             "source": source,
             "samples": samples,
             "rate_hz": None if rate_hz is None else round(rate_hz, 3),
         }
+        if diagnostics is not None:
+            document["diagnostics"] = {
+                "gyro_bias_rad_s": list(diagnostics["bias"]),
+                "gyro_bias_sigma_rad_s": list(diagnostics["bias_sigma"]),
+                "rest": diagnostics["rest"],
+                "mag_disturbed": diagnostics["mag_disturbed"],
+                "acc_rejected": diagnostics["acc_rejected"],
+            }
         return cls(t, q, samples, json.dumps(document, allow_nan=False).encode())

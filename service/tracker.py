@@ -29,14 +29,20 @@ __all__ = ["Estimator", "Tracker"]
 
 
 class Estimator(Protocol):
-    """What the tracker needs of an estimator (GyroIntegrator, FusionFilter)."""
-
-    mode: str
+    """What the tracker needs of an estimator: orientation.fusion.FusionFilter's interface."""
 
     def step(self, sample: Sample, dt: float) -> None: ...
 
     @property
     def q(self) -> tuple[float, float, float, float]: ...
+
+    @property
+    def mode(self) -> str: ...
+
+    @property
+    def frame(self) -> str: ...
+
+    def diagnostics(self) -> dict: ...
 
 
 def _finite(v) -> bool:
@@ -141,13 +147,16 @@ class Tracker:
 
     def _publish(self, last: Sample) -> None:
         period = self.clock.period
+        estimator = self.estimator
         self.state = OrientationState.render(
             last.t,
-            self.estimator.q,
-            mode=self.estimator.mode,
+            estimator.q,
+            mode=estimator.mode,
+            absolute=estimator.frame,
             source=self.source.kind,
             samples=self.integrated,
             rate_hz=None if not period else 1.0 / period,
+            diagnostics=estimator.diagnostics(),
         )
 
     # -- reporting -----------------------------------------------------------------
@@ -171,6 +180,7 @@ class Tracker:
             "source": {"kind": self.source.kind, "name": self.source.name, **source_status},
             "error": self.source_error,
             "mode": self.estimator.mode,
+            "estimator": self.estimator.diagnostics()["counts"],
             "samples": {
                 "received": self.buffer.accepted,
                 "integrated": self.integrated,

@@ -45,6 +45,7 @@ class SimSource(Source):
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.profile_name = profile
+        self.seed = seed
         self.profile = make_profile(profile, seed=seed)
         self.rate_hz = float(rate_hz)
         self.speed = float(speed)
@@ -96,6 +97,7 @@ class SimSource(Source):
         return {
             "live": self._live,
             "profile": self.profile_name,
+            "seed": self.seed,
             "rate_hz": self.rate_hz,
             "speed": self.speed,
             "sensors": sorted(self._sensors),

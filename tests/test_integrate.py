@@ -8,7 +8,6 @@ import pytest
 from orientation import GyroIntegrator, integrate_gyro
 from orientation import quaternion as quat
 from orientation._jit import ENABLED as NUMBA
-from orientation.sample import Sample, Vec3
 
 BACKENDS = ["numpy"] + (["numba"] if NUMBA else [])
 
@@ -144,10 +143,3 @@ def test_bad_arguments_are_refused_clearly():
     with pytest.raises(ValueError):
         GyroIntegrator((0.0, 0.0, 0.0, 0.0))
     assert integrate_gyro(np.zeros((0, 3)), 0.01).shape == (0, 4)
-
-
-def test_estimator_step_interface():
-    g = GyroIntegrator()
-    g.step(Sample(0.0, Vec3(0.0, 0.0, math.pi)), 0.5)
-    assert g.mode == "gyro"
-    assert quat.angle_between(g.q, quat.from_axis_angle([0, 0, 1], math.pi / 2)) < 1e-15

@@ -7,7 +7,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from orientation import GyroIntegrator
+from orientation.fusion import FusionFilter
 from orientation import quaternion as quat
 from service.app import create_app
 from service.tracker import Tracker
@@ -26,7 +26,7 @@ def page_value(browser, expression):
 
 def test_page_shows_the_live_orientation(tmp_path):
     source = SimSource("random", spec=ImuSpec.ideal(), seed=5)
-    tracker = Tracker(source, GyroIntegrator())
+    tracker = Tracker(source, FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
         wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.frames > 10"), what="10 streamed frames")
         # One evaluation, so that the document and the text shown are of the same frame.
@@ -66,7 +66,7 @@ def test_page_shows_the_live_orientation(tmp_path):
 def test_page_reports_a_source_that_is_not_live():
     from .test_service import SilentSource
 
-    tracker = Tracker(SilentSource(), GyroIntegrator())
+    tracker = Tracker(SilentSource(), FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
         wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.health !== null"), what="health poll")
         assert page_value(browser, "document.getElementById('status').textContent").startswith("no data")
@@ -74,7 +74,7 @@ def test_page_reports_a_source_that_is_not_live():
 
 
 def test_stream_is_server_sent_events_of_the_orientation_document():
-    tracker = Tracker(SimSource("constant"), GyroIntegrator())
+    tracker = Tracker(SimSource("constant"), FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url:
         with urllib.request.urlopen(url + "/stream?hz=50", timeout=10) as response:
             assert response.headers["content-type"].startswith("text/event-stream")

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.source import Source
-from orientation import GyroIntegrator
+from orientation.fusion import FusionFilter
 from orientation import quaternion as quat
 from orientation.sample import Sample, Vec3
 from service.app import create_app
@@ -43,7 +43,7 @@ class SilentSource(Source):
 
 
 def test_orientation_is_503_before_the_first_sample():
-    with running_server(create_app(Tracker(SilentSource(), GyroIntegrator()))) as url:
+    with running_server(create_app(Tracker(SilentSource(), FusionFilter(mode="gyro")))) as url:
         status, body = get_json(url + "/orientation")
         assert status == 503 and "no sample" in body["detail"]
         status, health = get_json(url + "/health")
@@ -53,7 +53,7 @@ def test_orientation_is_503_before_the_first_sample():
 def test_served_orientation_follows_the_simulated_truth():
     """Ideal sensors: the served quaternion is the truth relative to the first sample, to 1e-9."""
     source = SimSource("random", rate_hz=200.0, spec=ImuSpec.ideal(), seed=3, speed=4.0)
-    tracker = Tracker(source, GyroIntegrator())
+    tracker = Tracker(source, FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url:
         wait_for(lambda: tracker.state is not None and tracker.state.samples > 200, what="200 samples")
         status, first = get_json(url + "/orientation")
@@ -77,7 +77,7 @@ def test_served_orientation_follows_the_simulated_truth():
 
 def test_health_reports_live_source_and_counters():
     source = SimSource("static", rate_hz=100.0, speed=4.0)
-    tracker = Tracker(source, GyroIntegrator())
+    tracker = Tracker(source, FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url:
         wait_for(lambda: tracker.state is not None and tracker.state.samples > 20, what="samples")
         status, health = get_json(url + "/health")
@@ -95,7 +95,7 @@ def test_health_reports_live_source_and_counters():
 
 
 def test_bad_samples_are_counted_and_never_reach_the_state():
-    tracker = Tracker(SilentSource(), GyroIntegrator())
+    tracker = Tracker(SilentSource(), FusionFilter(mode="gyro"))
     w = Vec3(0.0, 0.0, 1.0)
     tracker.process(
         [

@@ -30,8 +30,10 @@ a flush is under way (it then lets that flush finish the job).
 
 from __future__ import annotations
 
+import io
 import math
 import os
+import re
 import time
 from datetime import datetime, timezone
 from typing import Callable, Iterable
@@ -290,6 +292,36 @@ def _metadata(lines: list[str], name: str) -> dict:
     return meta
 
 
+#: Any character a well-formed data body does not hold (digits, separators, signs, exponents).
+_NOT_PLAIN_NUMBERS = re.compile(r"[^0-9.,+\-eE\n]")
+
+
+def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
+    """(metadata lines, header, (N, C) floats) by numpy's C parser, or None to take the careful path.
+
+    Only a log as CsvLogWriter writes it, timed in seconds, qualifies (integer t_ns needs
+    exact int64 parsing): the eight metadata lines, the header,
+    rows of plain numbers (empty fields for missing readings) ending in a newline, time
+    never decreasing and gyro finite. Anything else (a partial last row, text, 'nan',
+    unsorted time) goes to parse_table, which names the file and line of the problem.
+    """
+    lines = text.split("\n", METADATA_LINES + 1)
+    if len(lines) <= METADATA_LINES + 1 or not text.endswith("\n") or "\r" in text:
+        return None
+    metadata, header, body = lines[:METADATA_LINES], lines[METADATA_LINES].split(","), lines[-1]
+    if header[0] != "t_s" or not all(m.startswith("#") for m in metadata) or _NOT_PLAIN_NUMBERS.search(body):
+        return None
+    # Missing readings are empty fields; numpy's parser wants a number in every field.
+    body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
+    try:
+        rows = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
+    except ValueError:
+        return None
+    if rows.shape[1] != len(header) or not np.all(np.isfinite(rows[:, :4])) or np.any(np.diff(rows[:, 0]) < 0):
+        return None
+    return metadata, header, rows
+
+
 def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
     """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder)."""
     name = os.fspath(path)
@@ -298,19 +330,37 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
             text = f.read().decode("utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise LogFormatError(name, f"cannot read ({exc})") from None
-    table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
-    meta = _metadata(table.metadata_lines, name)
-    if "t_s" in table.header:
-        table, t = timed(table, "t_s", sort=sort, integer=False)
-    elif "t_ns" in table.header:
-        table, ns = timed(table, "t_ns", sort=sort, integer=True)
+    fast = _fast_rows(text)
+    if fast is not None:
+        metadata_lines, header, rows = fast
+        reordered, skipped = False, 0
+
+        def column(j: int, allow_empty: bool) -> np.ndarray:
+            return rows[:, j]
+
+    else:
+        table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
+        metadata_lines, header, skipped = table.metadata_lines, table.header, table.skipped
+        time_column = "t_s" if "t_s" in header else "t_ns" if "t_ns" in header else None
+        if time_column is None:
+            raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
+        table, _ = timed(table, time_column, sort=sort, integer=time_column == "t_ns")
+        reordered = table.reordered
+
+        def column(j: int, allow_empty: bool) -> np.ndarray:
+            return table.ints(j) if header[j] == "t_ns" else table.floats(j, allow_empty=allow_empty)
+
+    meta = _metadata(metadata_lines, name)
+    if "t_s" in header:
+        t = column(header.index("t_s"), False)
+    elif "t_ns" in header:
+        ns = column(header.index("t_ns"), False).astype(np.int64)
         t = (ns - ns[0]).astype(np.float64) / 1e9 if len(ns) else np.zeros(0)
         meta["t0_ns"] = int(ns[0]) if len(ns) else None
     else:
         raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-    if table.reordered:
+    if reordered:
         meta["notes"].append("rows reordered by time (sort=True)")
-    header = table.header
 
     def group(cols, required=False):
         present = [c in header for c in cols]
@@ -319,12 +369,12 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
         missing = [c for c, p in zip(cols, present) if not p]
         if missing:
             raise LogFormatError(name, f"missing column(s) {', '.join(missing)}")
-        return table.vectors([header.index(c) for c in cols], allow_empty=not required)
+        return np.stack([column(header.index(c), not required) for c in cols], axis=1)
 
     gyr = group(_GYR, required=True)
     batch = SampleBatch(t, gyr, group(_ACC), group(_MAG))
     ref = group(_REF)
-    meta.update(path=name, skipped_rows=table.skipped, format="imutrack-csv")
+    meta.update(path=name, skipped_rows=skipped, format="imutrack-csv")
     meta.setdefault("device", "")
     meta.setdefault("frame", "sensor")
     meta.setdefault("notes", [])
@@ -332,6 +382,6 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
         meta["rate_hz"] = measured_rate(t)
     if ref is not None:
         meta.setdefault("reference_frame", "ENU")
-    if table.skipped:
-        meta["notes"].append(f"dropped {table.skipped} partial last row")
+    if skipped:
+        meta["notes"].append(f"dropped {skipped} partial last row")
     return Recording(batch, ref, None, meta, "imutrack-csv")

@@ -1,0 +1,71 @@
+"""imutrack record: log any source to an imutrack CSV file until stopped.
+
+    imutrack record --source serial:///dev/ttyUSB0?protocol=witmotion -o session.csv
+    imutrack record --source sim --duration 30 -o sim.csv
+
+The log is crash-safe (see drivers.logs.csvlog): rows are flushed at a bounded
+interval, SIGINT and SIGTERM close it cleanly, and after a kill -9 the file still
+reads, missing at most the last flush interval. ``--raw FILE`` (serial sources)
+also keeps the bytes exactly as the device sent them, for replay through its parser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from ..sources import open_source
+from .common import CommandError, stop_on_signals
+
+__all__ = ["add_parser"]
+
+
+def add_parser(commands) -> None:
+    record = commands.add_parser("record", help="record a source to an imutrack CSV log")
+    record.add_argument("--source", default="sim", help="source URL (default: sim)")
+    record.add_argument("--output", "-o", required=True, metavar="LOG", help="log file to write (appended to if it exists)")
+    record.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until stopped)")
+    record.add_argument("--raw", metavar="CAPTURE", help="serial sources: also write the raw bytes to this file")
+    record.add_argument("--flush-interval", type=float, default=0.5, help="seconds between flushes to disk (default 0.5)")
+    record.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from drivers.logs import CsvLogWriter
+
+    source = open_source(args.source)
+    raw = None
+    if args.raw:
+        if not hasattr(source, "raw_sink"):
+            raise CommandError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
+        raw = open(args.raw, "ab")
+        source.raw_sink = raw.write
+    metadata = {
+        "device": source.name,
+        "protocol": getattr(source, "protocol_name", None) or "",
+        "rate_hz": source.nominal_rate_hz or "",
+    }
+    try:
+        writer = CsvLogWriter(args.output, sorted(source.sensors), metadata, flush_interval_s=args.flush_interval)
+    except (OSError, ValueError) as exc:
+        raise CommandError(f"{args.output}: {exc}") from None
+    stop = threading.Event()
+    stop_on_signals(stop, args.duration)
+
+    def sink(sample) -> bool:
+        writer.write(sample)
+        return True
+
+    reader = threading.Thread(target=source.run, args=(sink, stop), name="imutrack-record", daemon=True)
+    print(f"imutrack record: {source.name} -> {args.output} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+    reader.start()
+    while reader.is_alive() and not stop.wait(0.2):
+        pass
+    stop.set()
+    reader.join(10)
+    writer.close()
+    if raw is not None:
+        raw.close()
+    print(f"imutrack record: {writer.rows_written} samples written, {writer.rows_rejected} rejected", file=sys.stderr)
+    return 0

@@ -1,0 +1,101 @@
+"""imutrack simulate: the simulated IMU onto a pseudo-terminal, stdout, or a log file.
+
+    imutrack simulate --protocol witmotion --pty      # prints the pty's path, streams at the real rate
+    imutrack simulate --protocol imutrack > bytes.txt # the same bytes on stdout
+    imutrack simulate --output sim.csv --duration 60  # a log with the ground truth, as fast as possible
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from simulator.imu import ImuSpec
+from simulator.profiles import PROFILES
+from simulator.source import SimSource
+
+from .common import CommandError, stop_on_signals
+
+__all__ = ["add_parser"]
+
+
+def add_parser(commands) -> None:
+    sim = commands.add_parser("simulate", help="run the simulated IMU onto a pty, stdout or a log")
+    sim.add_argument("--profile", default="random", choices=PROFILES, help="motion profile (default: random)")
+    sim.add_argument("--rate", type=float, default=200.0, help="sample rate, Hz (default 200)")
+    sim.add_argument("--seed", type=int, default=0, help="random seed of the motion and the noise")
+    sim.add_argument("--ideal", action="store_true", help="noise-free, bias-free sensors")
+    sim.add_argument("--speed", type=float, default=1.0, help="pty/stdout: times real time (default 1)")
+    sim.add_argument("--duration", type=float, default=None, help="seconds of simulated time (default: until stopped; 60 for --output)")
+    target = sim.add_mutually_exclusive_group()
+    target.add_argument("--pty", action="store_true", help="create a pseudo-terminal and stream the device onto it")
+    target.add_argument("--output", "-o", metavar="LOG", help="write an imutrack CSV log with the ground truth")
+    sim.add_argument("--link", metavar="PATH", help="with --pty: also keep a symlink PATH to the pty (as /dev/serial/by-id does)")
+    sim.add_argument("--protocol", default="imutrack", help="wire protocol for --pty and stdout (default: imutrack)")
+    sim.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="protocol encoder option (repeatable)")
+    sim.set_defaults(run=run)
+
+
+def _options(pairs: list[str]) -> dict[str, str]:
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise CommandError(f"--option wants KEY=VALUE, got {pair!r}")
+        options[key] = value
+    return options
+
+
+def _write_log(source: SimSource, path: str, duration: float) -> int:
+    from drivers.logs import CsvLogWriter
+
+    batch, truth = source.imu.generate(duration)
+    metadata = {
+        "device": "imutrack simulator",
+        "rate_hz": source.rate_hz,
+        "notes": f"profile={source.profile_name} seed={source.seed}; ref_q* = ground truth, sensor-to-ENU",
+    }
+    with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True) as writer:
+        writer.write_batch(batch, truth.q)
+    print(f"imutrack simulate: wrote {len(batch)} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}", file=sys.stderr)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=ImuSpec.ideal() if args.ideal else None, speed=args.speed)
+    except ValueError as exc:
+        raise CommandError(str(exc)) from None
+    if args.output:
+        return _write_log(source, args.output, 60.0 if args.duration is None else args.duration)
+    from simulator.device import SimulatedDevice
+    from simulator.pty import PtyDevice
+
+    stop = threading.Event()
+    stop_on_signals(stop, None if args.duration is None else args.duration / args.speed)
+    options = _options(args.option)
+    if not args.pty:
+        out = sys.stdout.buffer
+
+        def write(data: bytes) -> int:
+            out.write(data)
+            out.flush()
+            return len(data)
+
+        try:
+            SimulatedDevice(source, args.protocol, write, **options).run(stop)
+        except (ValueError, TypeError) as exc:
+            raise CommandError(str(exc)) from None
+        except BrokenPipeError:
+            pass
+        return 0
+    with PtyDevice(link=args.link) as device:
+        try:
+            simulated = SimulatedDevice(source, args.protocol, device.write, **options)
+        except (ValueError, TypeError) as exc:
+            raise CommandError(str(exc)) from None
+        print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
+        print(f"  serve it with: imutrack serve --source serial://{device.name}?protocol={args.protocol}", flush=True)
+        simulated.run(stop)
+    return 0
