@@ -1,0 +1,168 @@
+"""The imutrack subcommands as a user runs them: real processes, real files, real signals."""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.logs import open_log
+from orientation import quaternion as quat
+from orientation.fusion import fuse
+from simulator.imu import ImuSpec, SimulatedImu
+from simulator.profiles import make_profile
+
+from .serving import get_json, wait_for
+
+REPO = Path(__file__).resolve().parents[1]
+BROAD = REPO.parent / "shared" / "broad"
+FIXTURES = Path(__file__).resolve().parent / "fixtures"
+ENV = {**os.environ, "PYTHONPATH": str(REPO)}
+
+
+def imutrack(*args, timeout=120):
+    """Run ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
+    result = subprocess.run([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=timeout)
+    return result.returncode, result.stdout, result.stderr
+
+
+def start(*args):
+    return subprocess.Popen([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def read_estimate(path):
+    """The estimate CSV as a user reads it with numpy: '#' lines, then the named columns."""
+    with open(path) as f:
+        comments = sum(1 for line in f if line.startswith("#"))
+    data = np.genfromtxt(path, delimiter=",", skip_header=comments, names=True)
+    return data, np.stack([data[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
+
+
+def test_simulate_log_then_estimate_and_compare(tmp_path):
+    log = tmp_path / "sim.csv"
+    status, _, err = imutrack("simulate", "--profile", "sinusoid", "--seed", 2, "--duration", 30, "--output", log)
+    assert status == 0, err
+    recording = open_log(log)
+    assert len(recording) == 6000 and recording.reference is not None
+    # The log holds exactly what the simulator produced.
+    batch, truth = SimulatedImu(make_profile("sinusoid", seed=2), seed=2).generate(30)
+    assert np.array_equal(recording.batch.gyr, batch.gyr) and np.array_equal(recording.reference, truth.q)
+
+    out = tmp_path / "est.csv"
+    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare")
+    assert status == 0, err
+    data, q = read_estimate(out)
+    expected = fuse(recording.batch)
+    assert np.array_equal(q, expected.q)  # 17 significant digits: exact
+    assert np.allclose(np.stack([data["yaw_deg"], data["pitch_deg"], data["roll_deg"]], axis=1), np.degrees(quat.to_euler_zyx(q)), atol=1e-12)
+    assert np.array_equal(data["bias_z_rad_s"], expected.bias[:, 2])
+    assert set(np.unique(data["rest"])) <= {0.0, 1.0}
+    match = re.search(r"RMSE total ([\d.]+) deg, heading ([\d.]+) deg, inclination ([\d.]+) deg", stdout)
+    assert match, stdout
+    from orientation.metrics import error_angles, rmse_deg
+
+    assert float(match.group(1)) == pytest.approx(rmse_deg(error_angles(expected.q, truth.q).total), abs=1e-3)
+
+
+def test_record_replay_estimate_equals_direct_processing(tmp_path):
+    """sim -> record (live) -> replay (as fast as possible) -> record -> estimate == fuse of the same samples."""
+    first, second, out = tmp_path / "live.csv", tmp_path / "replayed.csv", tmp_path / "est.csv"
+    status, _, err = imutrack("record", "--source", "sim:coning?seed=7&speed=20", "--duration", 1.5, "-o", first)
+    assert status == 0, err
+    status, _, err = imutrack("record", "--source", f"replay:{first}?speed=max", "-o", second)
+    assert status == 0, err
+    status, _, err = imutrack("estimate", second, "-o", out)
+    assert status == 0, err
+    recorded = open_log(first)
+    n = len(recorded)
+    assert n > 100
+    direct, _ = SimulatedImu(make_profile("coning", seed=7), seed=7).next_batch(n)
+    assert np.array_equal(recorded.batch.t, direct.t) and np.array_equal(recorded.batch.gyr, direct.gyr)
+    _, q = read_estimate(out)
+    assert len(q) == n
+    assert np.max(np.abs(q - fuse(direct).q)) < 1e-12
+
+
+def test_kill_9_during_record_loses_at_most_the_last_flush(tmp_path):
+    log = tmp_path / "rec.csv"
+    process = start("record", "--source", "sim:random?speed=4", "-o", log, "--flush-interval", "0.1")
+    try:
+        def rows_on_disk():
+            return log.read_bytes().count(b"\n") - 9 if log.exists() else 0
+
+        seen = wait_for(lambda: (lambda n: n if n > 400 else 0)(rows_on_disk()), what="400 flushed rows")
+    finally:
+        process.kill()
+        process.wait(10)
+    recording = open_log(log)
+    assert len(recording) >= seen
+    assert np.all(np.diff(recording.batch.t) > 0) and np.all(np.isfinite(recording.batch.gyr))
+
+
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM])
+def test_record_stops_cleanly_on_signals(tmp_path, stop_signal):
+    log = tmp_path / "rec.csv"
+    process = start("record", "--source", "sim?speed=4", "-o", log)
+    wait_for(lambda: log.exists() and log.stat().st_size > 2000, what="rows on disk")
+    process.send_signal(stop_signal)
+    assert process.wait(20) == 0
+    stderr = process.stderr.read()
+    written = int(re.search(r"(\d+) samples written", stderr).group(1))
+    assert len(open_log(log)) == written > 0
+
+
+def test_estimate_reports_bad_files_clearly(tmp_path):
+    text_in_numbers = tmp_path / "bad.csv"
+    good = tmp_path / "good.csv"
+    assert imutrack("simulate", "--duration", 1, "-o", good)[0] == 0
+    lines = good.read_text().splitlines(keepends=True)
+    lines[20] = lines[20].replace(lines[20].split(",")[2], "abc", 1)
+    text_in_numbers.write_text("".join(lines))
+    cases = {
+        text_in_numbers: "bad.csv:21",
+        tmp_path / "missing.csv": "missing.csv",
+    }
+    (tmp_path / "empty.bin").write_bytes(b"\x00\x01garbage")
+    cases[tmp_path / "empty.bin"] = "empty.bin"
+    for path, where in cases.items():
+        status, _, err = imutrack("estimate", path, "--compare")
+        assert status == 2 and where in err and "Traceback" not in err, err
+    status, _, err = imutrack("estimate", good)
+    assert status == 2 and "nothing to do" in err
+
+
+@pytest.mark.parametrize("fixture", sorted(p.name for p in FIXTURES.iterdir()) if FIXTURES.exists() else [])
+def test_every_fixture_format_estimates_and_replays(tmp_path, fixture):
+    path = FIXTURES / fixture
+    out = tmp_path / "est.csv"
+    status, _, err = imutrack("estimate", path, "-o", out)
+    assert status == 0, err
+    _, q = read_estimate(out)
+    assert len(q) == len(open_log(path)) and np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    process = start("serve", "--source", f"replay:{path}?loop=true", "--port", 0)
+    try:
+        url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
+        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="an estimate")
+        assert body["source"] == "replay"
+        _, health = get_json(url + "/health")
+        assert health["source"]["kind"] == "replay"
+    finally:
+        process.send_signal(signal.SIGINT)
+        assert process.wait(20) == 0
+
+
+@pytest.mark.skipif(not BROAD.exists(), reason="BROAD recordings not present (../shared/broad)")
+def test_gyro_only_compare_reproduces_the_broad_figure():
+    """The BROAD README: gyroscope-only integration started at the first valid reference, mean 28.8 deg."""
+    totals = []
+    for trial in sorted(BROAD.glob("*.hdf5")):
+        status, stdout, err = imutrack("estimate", trial, "--mode", "gyro", "--compare")
+        assert status == 0, err
+        totals.append(float(re.search(r"RMSE total ([\d.]+) deg", stdout).group(1)))
+    assert len(totals) == 10
+    assert np.mean(totals) == pytest.approx(28.8, abs=0.05)
