@@ -104,7 +104,11 @@ class Parser:
 
 
 class LineParser(Parser):
-    """Base of text protocols: hands each complete line (terminator removed) to ``_parse_lines``."""
+    """Base of text protocols: hands the complete lines (terminators removed) to ``_parse_lines``.
+
+    ``_parse_lines(text, lines, t_host, out)`` also gets ``text``, the bytes the lines
+    were split from, for checksums computed over the whole chunk at once.
+    """
 
     #: The byte that ends a record.
     TERMINATOR: bytes = b"\n"
@@ -113,10 +117,11 @@ class LineParser(Parser):
         end = buf.rfind(self.TERMINATOR)
         if end < 0:
             return 0
-        self._parse_lines(buf[:end].split(self.TERMINATOR), t_host, out)
+        text = buf[:end]
+        self._parse_lines(text, text.split(self.TERMINATOR), t_host, out)
         return end + 1
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         raise NotImplementedError
 
     def _skip_line(self, line: bytes) -> None:

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import binascii
 
-__all__ = ["xor8", "crc16_xmodem"]
+import numpy as np
+
+__all__ = ["xor8", "xor_prefix", "crc16_xmodem"]
 
 
 def xor8(data: bytes) -> int:
@@ -20,6 +22,15 @@ def xor8(data: bytes) -> int:
         x = (x >> (8 * half)) ^ (x & ((1 << (8 * half)) - 1))
         width -= half
     return x
+
+
+def xor_prefix(data: bytes) -> bytes:
+    """Running XOR: byte k of the result is data[0] ^ ... ^ data[k].
+
+    The XOR of data[a:b] (a < b) is then ``prefix[b - 1] ^ prefix[a - 1]`` (or
+    ``prefix[b - 1]`` for a = 0): one pass in numpy checks every line of a chunk.
+    """
+    return np.bitwise_xor.accumulate(np.frombuffer(data, dtype=np.uint8)).tobytes()
 
 
 def crc16_xmodem(data: bytes) -> int:

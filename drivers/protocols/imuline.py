@@ -39,7 +39,7 @@ from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import LineParser, new_vec3
-from .checksum import xor8
+from .checksum import xor8, xor_prefix
 
 __all__ = ["ImuLineParser", "encode", "OPTIONS"]
 
@@ -61,10 +61,15 @@ class ImuLineParser(LineParser):
     def _reset_stream(self) -> None:
         self._unwrap.reset()
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         unwrap = self._unwrap.unwrap
+        prefix = xor_prefix(text)
+        hexdigits = _HEX
         good = 0
+        pos = -1  # offset in text of the current line, minus one
         for line in lines:
+            base = pos
+            pos += len(line) + 1
             if not line.startswith(_TAG):
                 start = line.find(_TAG)
                 if start < 0:
@@ -73,10 +78,12 @@ class ImuLineParser(LineParser):
                     continue
                 self.bytes_skipped += start
                 line = line[start:]
+                base += start
             star = line.rfind(b"*")
             checksum = line[star + 1:star + 3]
-            if (star < 0 or len(checksum) != 2 or not _HEX.issuperset(checksum)
-                    or line[star + 3:].strip() or xor8(line[1:star]) != int(checksum, 16)):
+            # XOR of the bytes between "$" (at base + 1) and "*" (at base + 1 + star)
+            if (star < 0 or len(checksum) != 2 or not hexdigits.issuperset(checksum)
+                    or line[star + 3:].strip() or prefix[base + star] ^ prefix[base + 1] != int(checksum, 16)):
                 self.frames_bad += 1
                 continue
             fields = line[5:star].split(b",")

@@ -30,7 +30,7 @@ class MotionCalParser(LineParser):
     name = "motioncal"
     TERMINATOR = b"\r"
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         scales = SCALES
         good = 0
         for line in lines:

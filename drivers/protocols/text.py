@@ -93,7 +93,7 @@ class TextParser(LineParser):
         if self._unwrap is not None:
             self._unwrap.reset()
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         sep, n_fields, pick = self._sep, self._n_fields, self._pick
         gs, as_, ms, ts = self._gyro_scale, self._acc_scale, self._mag_scale, self._time_scale
         has_acc, has_mag, has_t = self._has_acc, self._has_mag, self.has_device_time

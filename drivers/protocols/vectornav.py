@@ -24,7 +24,7 @@ from orientation.quaternion import to_euler_zyx
 from orientation.sample import Sample, Vec3
 
 from .base import LineParser, new_vec3
-from .checksum import crc16_xmodem, xor8
+from .checksum import crc16_xmodem, xor8, xor_prefix
 
 __all__ = ["VectorNavParser", "encode", "OPTIONS"]
 
@@ -41,10 +41,14 @@ class VectorNavParser(LineParser):
 
     name = "vectornav"
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         layouts = LAYOUTS
+        prefix = xor_prefix(text)
         good = 0
+        pos = -1  # offset in text of the current line, minus one
         for line in lines:
+            base = pos
+            pos += len(line) + 1
             start = line.find(b"$VN")
             if start != 0:
                 if start < 0:
@@ -60,8 +64,12 @@ class VectorNavParser(LineParser):
             checksum = line[star + 1:].rstrip()
             if checksum != b"XX":
                 size = len(checksum)
-                if size not in (2, 4) or not _HEX.issuperset(checksum) or int(checksum, 16) != (
-                        xor8(body) if size == 2 else crc16_xmodem(body)):
+                if size == 2 and _HEX.issuperset(checksum):
+                    # XOR of the bytes between "$" (at base + 1 + start) and "*" (at base + 1 + star)
+                    valid = prefix[base + star] ^ prefix[base + 1 + start] == int(checksum, 16)
+                else:
+                    valid = size == 4 and _HEX.issuperset(checksum) and crc16_xmodem(body) == int(checksum, 16)
+                if not valid:
                     self.frames_bad += 1
                     continue
             fields = body.split(b",")

@@ -41,7 +41,7 @@ class XImu3Parser(LineParser):
     def _reset_stream(self) -> None:
         self._mag = None
 
-    def _parse_lines(self, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
+    def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         good = 0
         for line in lines:
             kind = line[:2]

@@ -15,9 +15,12 @@ sensor-frame data). Decoded items:
   multiplied by ``mag_scale`` (uT per unit, e.g. the local field strength ~50), and
   dropped (``mag_dropped``) without it.
 
-Other items are skipped by their size. Messages with another MID (acknowledgements,
+Other items are skipped by their size. (A payload layout, i.e. its sequence of item
+ids and sizes, is compiled once into one ``struct`` call and reused while the
+device keeps it.) Messages with another MID (acknowledgements,
 wake-up, errors) count in ``messages_other``; an MTData2 without rate of turn counts
-in ``messages_without_gyro``; a payload whose items overrun it counts in
+in ``messages_without_gyro``; a payload with a nan or inf anywhere counts in
+``values_rejected``; a payload whose items overrun it counts in
 ``frames_bad``. Resync: a message that fails its checksum counts in ``frames_bad`` and
 the scan resumes one byte after its preamble. A declared length above
 ``MAX_PAYLOAD`` is taken as a corrupt header. A message without SampleTimeFine is
@@ -27,6 +30,7 @@ stamped with the host arrival time.
 from __future__ import annotations
 
 import struct
+from operator import itemgetter
 
 from orientation.sample import Sample, Vec3
 
@@ -42,24 +46,74 @@ QUATERNION, ACCELERATION, RATE_OF_TURN, MAGNETIC_FIELD = 0x2010, 0x4020, 0x8020,
 MAX_PAYLOAD = 2048
 TICKS_PER_S = 10000.0
 _FLOAT3 = struct.Struct(">3f")
-_FIX1220_3 = struct.Struct(">3i")
-_FIX1632_3 = struct.Struct(">IhIhIh")
-_DOUBLE3 = struct.Struct(">3d")
-_VEC_SIZES = (12, 12, 18, 24)  # bytes of a 3-vector per format code
+#: number format code -> (struct codes of a 3-vector, its size in bytes)
+_VECTOR_CODES = {0: ("3f", 12), 1: ("3i", 12), 2: ("IhIhIh", 18), 3: ("3d", 24)}
+_VECTOR_KINDS = {RATE_OF_TURN: "gyr", ACCELERATION: "acc", MAGNETIC_FIELD: "mag"}
 
 
-def _vector(buf: bytes, j: int, fmt: int) -> tuple:
-    """The 3-vector at buf[j:] in format ``fmt`` (0..3, see the module docstring)."""
-    if fmt == 0:
-        return _FLOAT3.unpack_from(buf, j)
-    if fmt == 1:
-        a, b, c = _FIX1220_3.unpack_from(buf, j)
-        return (a / 1048576.0, b / 1048576.0, c / 1048576.0)
-    if fmt == 3:
-        return _DOUBLE3.unpack_from(buf, j)
+def _vector(v: tuple, k: int, fmt: int) -> tuple:
+    """The 3-vector starting at v[k] of an unpacked payload, in format ``fmt`` (0..3)."""
+    if fmt == 0 or fmt == 3:
+        return v[k:k + 3]
+    if fmt == 1:  # 12.20 fixed point
+        return (v[k] / 1048576.0, v[k + 1] / 1048576.0, v[k + 2] / 1048576.0)
     # 16.32 fixed point: 32-bit fraction then signed 16-bit integer part, value = int48 / 2^32.
-    f0, i0, f1, i1, f2, i2 = _FIX1632_3.unpack_from(buf, j)
-    return tuple((i * 4294967296 + f) / 4294967296.0 for f, i in ((f0, i0), (f1, i1), (f2, i2)))
+    return tuple((v[k + 2 * a + 1] * 4294967296 + v[k + 2 * a]) / 4294967296.0 for a in range(3))
+
+
+class _Layout:
+    """How to unpack one MTData2 payload layout (its item ids and sizes) with a single struct call.
+
+    ``gyr``, ``acc``, ``mag``: (index in the unpacked tuple, format code) or None;
+    ``ticks_at``, ``counter_at``: an index or -1. A payload has this layout when its
+    length is ``size`` and its unpacked item headers equal ``headers``.
+    """
+
+    __slots__ = ("size", "unpack_from", "pick_headers", "headers", "gyr", "acc", "mag", "ticks_at", "counter_at")
+
+    def __init__(self, buf: bytes, j: int, stop: int) -> None:
+        """Compile the layout of buf[j:stop]; raises ValueError when the items do not tile it."""
+        codes = [">"]
+        header_at, headers, fields = [], [], {}
+        count = 0  # values unpacked so far
+        start = j
+        while j + 3 <= stop:
+            did = (buf[j] << 8) | buf[j + 1]
+            size = buf[j + 2]
+            j += 3
+            if j + size > stop:
+                raise ValueError("an item overruns the payload")
+            header_at += [count, count + 1]
+            headers += [did, size]
+            codes.append("HB")
+            count += 2
+            kind = _VECTOR_KINDS.get(did & 0xFFF0)
+            if kind is not None:
+                code, expected = _VECTOR_CODES[did & 0x3]
+                if size != expected:
+                    raise ValueError(f"item {did:#06x} has {size} bytes, expected {expected}")
+                fields[kind] = (count, did & 0x3)
+                codes.append(code)
+                count += len(struct.Struct(">" + code).unpack(bytes(expected)))
+            elif did == SAMPLE_TIME_FINE and size == 4:
+                fields["ticks"] = count
+                codes.append("I")
+                count += 1
+            elif did == PACKET_COUNTER and size == 2:
+                fields["counter"] = count
+                codes.append("H")
+                count += 1
+            elif size:
+                codes.append(f"{size}x")
+            j += size
+        if j != stop:
+            raise ValueError("trailing bytes after the last item")
+        self.size = stop - start
+        self.unpack_from = struct.Struct("".join(codes)).unpack_from
+        self.pick_headers = itemgetter(*header_at) if header_at else (lambda v: ())
+        self.headers = tuple(headers)
+        self.gyr, self.acc, self.mag = fields.get("gyr"), fields.get("acc"), fields.get("mag")
+        self.ticks_at, self.counter_at = fields.get("ticks", -1), fields.get("counter", -1)
 
 
 class XsensParser(Parser):
@@ -74,11 +128,12 @@ class XsensParser(Parser):
         self.messages_other = 0
         self.messages_without_gyro = 0
         self._ticks = CounterUnwrapper(2**32)
-        self._last_counter: int | None = None
+        self._reset_stream()
 
     def _reset_stream(self) -> None:
         self._ticks.reset()
         self._last_counter = None
+        self._layout: _Layout | None = None
 
     def _extra_stats(self) -> dict:
         return {"messages_other": self.messages_other, "messages_without_gyro": self.messages_without_gyro}
@@ -119,58 +174,46 @@ class XsensParser(Parser):
             i = end
 
     def _decode(self, buf: bytes, j: int, stop: int, t_host: float, out: list[Sample]) -> None:
-        gyr = acc = mag = None
-        ticks = counter = None
-        while j + 3 <= stop:
-            did = (buf[j] << 8) | buf[j + 1]
-            size = buf[j + 2]
-            j += 3
-            if j + size > stop:
+        layout = self._layout
+        v = None
+        if layout is not None and layout.size == stop - j:
+            v = layout.unpack_from(buf, j)
+            if layout.pick_headers(v) != layout.headers:
+                v = None
+        if v is None:  # first message, or the device changed its output configuration
+            try:
+                layout = self._layout = _Layout(buf, j, stop)
+            except ValueError:
                 self.frames_bad += 1
                 return
-            kind = did & 0xFFF0
-            if kind in (RATE_OF_TURN, ACCELERATION, MAGNETIC_FIELD):
-                fmt = did & 0x3
-                if size != _VEC_SIZES[fmt]:
-                    self.frames_bad += 1
-                    return
-                v = _vector(buf, j, fmt)
-                if kind == RATE_OF_TURN:
-                    gyr = v
-                elif kind == ACCELERATION:
-                    acc = v
-                else:
-                    mag = v
-            elif did == SAMPLE_TIME_FINE and size == 4:
-                ticks = int.from_bytes(buf[j:j + 4], "big")
-            elif did == PACKET_COUNTER and size == 2:
-                counter = (buf[j] << 8) | buf[j + 1]
-            j += size
-        if j != stop:
-            self.frames_bad += 1
-            return
-        if counter is not None:
+            v = layout.unpack_from(buf, j)
+        k = layout.counter_at
+        if k >= 0:
+            counter = v[k]
             last = self._last_counter
-            if last is not None:
-                self.packets_lost += ((counter - last) & 0xFFFF) - 1 if counter != last else 0
+            if last is not None and counter != last:
+                self.packets_lost += ((counter - last) & 0xFFFF) - 1
             self._last_counter = counter
-        if gyr is None:
+        if layout.gyr is None:
             self.messages_without_gyro += 1
             return
-        values = gyr + (acc or ()) + (mag or ())
-        total = sum(values)
+        total = sum(v)  # every value of the payload: nan or inf anywhere makes it non-finite
         if total - total != 0.0:
             self.values_rejected += 1
             return
-        if mag is not None:
+        gyr = _vector(v, *layout.gyr)
+        acc = None if layout.acc is None else new_vec3(Vec3, _vector(v, *layout.acc))
+        mag = None
+        if layout.mag is not None:
             scale = self._mag_scale
             if scale is None:
                 self.mag_dropped += 1
-                mag = None
             else:
-                mag = new_vec3(Vec3, (mag[0] * scale, mag[1] * scale, mag[2] * scale))
-        t = t_host if ticks is None else self._ticks.unwrap(ticks) / TICKS_PER_S
-        out.append(Sample(t, new_vec3(Vec3, gyr), None if acc is None else new_vec3(Vec3, acc), mag))
+                m = _vector(v, *layout.mag)
+                mag = new_vec3(Vec3, (m[0] * scale, m[1] * scale, m[2] * scale))
+        k = layout.ticks_at
+        t = t_host if k < 0 else self._ticks.unwrap(v[k]) / TICKS_PER_S
+        out.append(Sample(t, new_vec3(Vec3, gyr), acc, mag))
         self.frames_good += 1
 
 
