@@ -40,6 +40,10 @@ class AutoParser(Parser):
         return None if self.parser is None else self.parser.name
 
     @property
+    def sensors(self) -> frozenset:
+        return super().sensors if self.parser is None else self.parser.sensors
+
+    @property
     def has_device_time(self) -> bool:
         return self.parser is not None and self.parser.has_device_time
 

@@ -47,6 +47,8 @@ class Parser:
     name: str = "base"
     #: True when samples carry the device's own clock in ``t`` rather than ``t_host``.
     has_device_time: bool = False
+    #: Which of "gyr", "acc", "mag" the samples can carry (as configured).
+    sensors: frozenset = frozenset({"gyr", "acc"})
     #: Bytes held without finding a record boundary before they are dropped.
     MAX_PENDING: int = 4096
 

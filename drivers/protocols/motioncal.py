@@ -28,6 +28,7 @@ class MotionCalParser(LineParser):
     """Parser of MotionCal ``Raw:``/``Uni:`` records (see the module docstring)."""
 
     name = "motioncal"
+    sensors = frozenset({"gyr", "acc", "mag"})
     TERMINATOR = b"\r"
 
     def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:

@@ -56,9 +56,11 @@ class TextParser(LineParser):
 
     name = "text"
 
-    def __init__(self, columns: str, gyro: str = "deg/s", acc: str = "g", mag: str = "uT",
+    def __init__(self, columns: str | None = None, gyro: str = "deg/s", acc: str = "g", mag: str = "uT",
                  time: str = "ms", sep: str = ",") -> None:
         super().__init__()
+        if not columns:
+            raise ValueError("the text protocol needs a column map, e.g. columns=t,ax,ay,az,gx,gy,gz")
         names = [c.strip() for c in str(columns).split(",")]
         known = {"t", "_", *_AXES["g"], *_AXES["a"], *_AXES["m"]}
         for c in names:
@@ -80,6 +82,7 @@ class TextParser(LineParser):
         self._n_fields = len(names)
         self._has_acc, self._has_mag = groups["a"], groups["m"]
         self.has_device_time = "t" in names
+        self.sensors = frozenset(s for s, on in (("gyr", True), ("acc", groups["a"]), ("mag", groups["m"])) if on)
         order = list(_AXES["g"]) + (list(_AXES["a"]) if self._has_acc else []) + (
             list(_AXES["m"]) if self._has_mag else []) + (["t"] if self.has_device_time else [])
         self._pick = itemgetter(*(names.index(c) for c in order))

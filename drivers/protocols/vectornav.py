@@ -40,6 +40,7 @@ class VectorNavParser(LineParser):
     """Parser of VectorNav ASCII output lines (see the module docstring)."""
 
     name = "vectornav"
+    sensors = frozenset({"gyr", "acc", "mag"})
 
     def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         layouts = LAYOUTS

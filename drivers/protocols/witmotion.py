@@ -19,7 +19,10 @@ collected in a group until either
 * the group holds every type of the expected set: it is closed at once.
 
 The expected set is the ``frames`` option (e.g. ``"51,52,54"``) or, without it, the
-set of types of the first group closed by a repeat (learned once per stream). A
+set of types learned from the stream: that of two consecutive groups closed by a
+repeat with the same types (so one period corrupted by noise at start-up is not
+learned). Until it is known, a group is emitted one period late, when the next
+period's first frame arrives. A
 closed group without a gyro frame gives no Sample (``groups_without_gyro``). The
 Sample is stamped with the host arrival time of the chunk that closed the group.
 
@@ -75,6 +78,8 @@ class WitMotionParser(Parser):
     def __init__(self, mag_scale=None, frames=None) -> None:
         super().__init__()
         self._mag_scale = parse_mag_scale(mag_scale)
+        if self._mag_scale is not None:
+            self.sensors = frozenset({"gyr", "acc", "mag"})
         self._configured = _parse_frames_option(frames)
         self.groups_without_gyro = 0
         self._reset_stream()
@@ -82,6 +87,7 @@ class WitMotionParser(Parser):
     def _reset_stream(self) -> None:
         self._group: dict[int, tuple] = {}
         self._expected = self._configured
+        self._candidate: frozenset | None = None  # frame set of the last group closed by a repeat
 
     def _extra_stats(self) -> dict:
         expected = None if self._expected is None else sorted(f"{t:02X}" for t in self._expected)
@@ -112,7 +118,10 @@ class WitMotionParser(Parser):
             good += 1
             if typ in group:
                 if expected is None:
-                    expected = self._expected = frozenset(group)
+                    types = frozenset(group)
+                    if types == self._candidate:
+                        expected = self._expected = types
+                    self._candidate = types
                 self._emit(group, t_host, out)
                 group = {}
             group[typ] = unpack_from(buf, i)

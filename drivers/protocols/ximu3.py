@@ -36,6 +36,8 @@ class XImu3Parser(LineParser):
     def __init__(self, mag_scale=None) -> None:
         super().__init__()
         self._mag_scale = parse_mag_scale(mag_scale)
+        if self._mag_scale is not None:
+            self.sensors = frozenset({"gyr", "acc", "mag"})
         self._mag: Vec3 | None = None
 
     def _reset_stream(self) -> None:

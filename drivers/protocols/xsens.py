@@ -125,6 +125,8 @@ class XsensParser(Parser):
     def __init__(self, mag_scale=None) -> None:
         super().__init__()
         self._mag_scale = parse_mag_scale(mag_scale)
+        if self._mag_scale is not None:
+            self.sensors = frozenset({"gyr", "acc", "mag"})
         self.messages_other = 0
         self.messages_without_gyro = 0
         self._ticks = CounterUnwrapper(2**32)

@@ -1,0 +1,242 @@
+"""A serial-port IMU as a Source: open without resetting the board, parse, stamp, survive unplugging.
+
+``SerialSource(path, baud, parity, protocol, rate_hz, **protocol_options)`` reads the
+port in its ``run`` thread:
+
+* Opening: the port is configured with ``do_not_open``, DTR and RTS are set low
+  before ``open()`` (an Arduino or ESP32 auto-reset circuit fires on DTR/RTS
+  asserting), and it is opened with ``exclusive=True`` (an advisory lock: a second
+  imutrack, or another program that locks, cannot read the same port). Linux may
+  still pulse DTR when the device node is opened; the text protocols skip boot
+  noise for that reason.
+* Reading: ``read(n)`` with a ``READ_TIMEOUT`` bound, n = the bytes waiting (at least
+  1, at most ``READ_SIZE``), so a call returns as soon as data is there and never
+  blocks longer than the timeout; ``run`` returns within about that time after
+  ``stop`` is set.
+* Time: samples of protocols with a device clock keep it; the others get host
+  arrival times smoothed by ``drivers.timestamps.HostClock``. Either way the times
+  pass through a ``TimeGuard``, so the sink never sees a repeated, backward or huge
+  step.
+* Unplug: a ``SerialException``/``OSError`` from the port (a USB unplug, a closed
+  pty) closes it, status becomes disconnected, and it is reopened with exponential
+  backoff from ``BACKOFF_MIN`` to ``BACKOFF_MAX`` seconds, on the same path (use a
+  ``/dev/serial/by-id/...`` name: it survives re-enumeration). After a reopen the
+  parser drops its partial record and the time guard rebases.
+"""
+
+from __future__ import annotations
+
+import errno
+import threading
+import time
+
+import serial
+
+from orientation.sample import Sample
+
+from .protocols import make_parser
+from .source import Sink, Source
+from .timestamps import HostClock, TimeGuard
+
+__all__ = ["SerialSource", "PortOpenError", "open_port", "PARITIES"]
+
+PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD,
+            "M": serial.PARITY_MARK, "S": serial.PARITY_SPACE}
+
+
+class PortOpenError(serial.SerialException):
+    """The port could not be opened; the message says why in plain words."""
+
+
+def open_port(path: str, baud: int = 115200, parity: str = "N", timeout: float = 0.1) -> serial.Serial:
+    """Open ``path`` exclusively with DTR/RTS low; raises PortOpenError with a clear reason."""
+    port = serial.Serial()
+    port.port = path
+    port.baudrate = baud
+    port.parity = PARITIES[parity]
+    port.timeout = timeout
+    port.exclusive = True
+    port.dtr = False
+    port.rts = False
+    try:
+        port.open()
+    except (serial.SerialException, OSError) as exc:
+        raise PortOpenError(_describe_open_error(path, exc)) from exc
+    return port
+
+
+def _describe_open_error(path: str, exc: Exception) -> str:
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if "exclusively lock" in text or code in (errno.EAGAIN, errno.EWOULDBLOCK):
+        return f"{path} is busy: another program (or another imutrack source) has it open exclusively ({text})"
+    if code == errno.ENOENT or "No such file" in text:
+        return f"{path} does not exist (device unplugged, or a different name?) ({text})"
+    if code == errno.EACCES or "Permission denied" in text:
+        return f"no permission to open {path} (on Linux add the user to the dialout group) ({text})"
+    return f"cannot open {path}: {text}"
+
+
+class SerialSource(Source):
+    """Samples from an IMU on a serial port; see the module docstring."""
+
+    kind = "serial"
+    READ_TIMEOUT = 0.1  # s, bound of one read call
+    READ_SIZE = 4096  # bytes, most read at once
+    BACKOFF_MIN = 0.1  # s, first wait before reopening
+    BACKOFF_MAX = 2.0  # s, longest wait between reopen attempts
+    LIVE_WINDOW = 2.0  # s without a sample after which the source is not live
+    SILENCE_RESET = 1.0  # s without bytes after which the host clock restarts its fit
+
+    def __init__(self, path: str, baud: int = 115200, parity: str = "N", protocol: str = "auto",
+                 rate_hz: float | None = None, **protocol_options) -> None:
+        if not isinstance(baud, int) or isinstance(baud, bool) or baud <= 0:
+            raise ValueError(f"baud must be a positive integer, got {baud!r}")
+        if parity not in PARITIES:
+            raise ValueError(f"parity must be one of {', '.join(PARITIES)}, got {parity!r}")
+        self.path = path
+        self.baud = baud
+        self.parity = parity
+        self.protocol = protocol
+        self._rate_hz = rate_hz
+        self._parser = make_parser(protocol, **protocol_options)
+        self._clock = HostClock(rate_hz)
+        self._guard = TimeGuard()
+        self._port: serial.Serial | None = None
+        self._seen: set[str] = set()
+        self.connected = False
+        self.samples = 0
+        self.drops = 0
+        self.open_attempts = 0
+        self.reconnects = 0
+        self.reconnect_attempts = 0
+        self.last_error: str | None = None
+        self._lost = False  # the port has been open and was lost since
+        self._last_bytes_at: float | None = None
+        self._last_sample_at: float | None = None
+        self._rate_mark: tuple[float, int] | None = None  # (host time, samples) of the last rate update
+        self.rate_hz = 0.0
+
+    @property
+    def name(self) -> str:
+        return f"serial://{self.path}?baud={self.baud}&protocol={self.protocol}"
+
+    @property
+    def sensors(self) -> frozenset[str]:
+        """Sensors seen in the samples so far, or what the protocol is configured for before any."""
+        return frozenset(self._seen) if self._seen else self._parser.sensors
+
+    @property
+    def nominal_rate_hz(self) -> float | None:
+        return self._rate_hz
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        backoff = self.BACKOFF_MIN
+        try:
+            while not stop.is_set():
+                if self._port is None:
+                    if not self._open():
+                        stop.wait(backoff)
+                        backoff = min(2.0 * backoff, self.BACKOFF_MAX)
+                        continue
+                    backoff = self.BACKOFF_MIN
+                try:
+                    port = self._port
+                    data = port.read(min(max(port.in_waiting, 1), self.READ_SIZE))
+                except (serial.SerialException, OSError) as exc:
+                    self._lose(exc)
+                    continue
+                if data:
+                    self._deliver(data, time.monotonic(), sink)
+        finally:
+            self._close()
+
+    def status(self) -> dict:
+        now = time.monotonic()
+        live = self.connected and self._last_sample_at is not None and now - self._last_sample_at < self.LIVE_WINDOW
+        parser_stats = self._parser.stats()
+        return {
+            "live": live,
+            "connected": self.connected,
+            "port": self.path,
+            "baud": self.baud,
+            "protocol": parser_stats.get("detected", self.protocol) or None,
+            "rate_hz": self.rate_hz if live else 0.0,
+            "samples": self.samples,
+            "frames_good": parser_stats["frames_good"],
+            "frames_bad": parser_stats["frames_bad"],
+            "drops": self.drops,
+            "reconnects": self.reconnects,
+            "reconnect_attempts": self.reconnect_attempts,
+            "last_error": self.last_error,
+            "parser": parser_stats,
+            "time": self._guard.stats(),
+        }
+
+    # -- port handling -------------------------------------------------------------------
+    def _open(self) -> bool:
+        if self.open_attempts:
+            self.reconnect_attempts += 1
+        self.open_attempts += 1
+        try:
+            self._port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
+        except PortOpenError as exc:
+            self.last_error = str(exc)
+            return False
+        if self._lost:
+            self.reconnects += 1
+            self._parser.reset()
+            self._clock.reset()
+            self._guard.rebase_next()
+        self.connected = True
+        return True
+
+    def _lose(self, exc: Exception) -> None:
+        self.last_error = f"{self.path} lost: {exc}"
+        self._lost = True
+        self._close()
+
+    def _close(self) -> None:
+        port, self._port = self._port, None
+        self.connected = False
+        if port is not None:
+            try:
+                port.close()
+            except (serial.SerialException, OSError):
+                pass  # the device is gone; nothing left to release
+
+    # -- samples -------------------------------------------------------------------------
+    def _deliver(self, data: bytes, t_host: float, sink: Sink) -> None:
+        if self._last_bytes_at is not None and t_host - self._last_bytes_at > self.SILENCE_RESET:
+            self._clock.reset()
+        self._last_bytes_at = t_host
+        samples = self._parser.feed(data, t_host)
+        if not samples:
+            return
+        if self._parser.has_device_time:
+            times = [s.t for s in samples]
+        else:
+            times = self._clock.stamp(len(samples), t_host)
+        guard = self._guard
+        seen = self._seen
+        for s, t in zip(samples, times):
+            t = guard.check(t)
+            if t is None:
+                continue
+            if t != s.t:
+                s = Sample(t, s.gyr, s.acc, s.mag)
+            if s.acc is not None:
+                seen.add("acc")
+            if s.mag is not None:
+                seen.add("mag")
+            seen.add("gyr")
+            self.samples += 1
+            if not sink(s):
+                self.drops += 1
+        self._last_sample_at = t_host
+        if self._rate_mark is None:
+            self._rate_mark = (t_host, self.samples)
+        mark_t, mark_n = self._rate_mark
+        if t_host - mark_t >= 1.0:
+            self.rate_hz = (self.samples - mark_n) / (t_host - mark_t)
+            self._rate_mark = (t_host, self.samples)
