@@ -1,6 +1,6 @@
 """Parse rate of every protocol, samples/s: encode N samples, feed them in ~4 KB chunks.
 
-Rates are samples per second of this process's CPU time (best of 3), so that other
+Rates are samples per second of this process's CPU time (best of 5), so that other
 load on a shared machine does not distort them.
 
     python bench/parse.py [N]
@@ -36,7 +36,7 @@ def samples(n: int):
         yield s, (math.cos(0.05 * t), math.sin(0.05 * t), 0.0, 0.0)
 
 
-def rate(name: str, n: int, repeats: int = 3) -> tuple[float, int, int]:
+def rate(name: str, n: int, repeats: int = 5) -> tuple[float, int, int]:
     """(samples/s best of ``repeats``, samples decoded, bytes) for protocol ``name``."""
     enc = encoder(name)
     enc_options = {k: v for k, v in OPTIONS.get(name, {}).items() if k != "columns" or name == "text"}

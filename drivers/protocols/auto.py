@@ -1,8 +1,9 @@
 """``protocol=auto``: recognise the protocol from the first bytes, then hand over to its parser.
 
-The detector keeps the chunks it has been fed (at most ``LOOKAHEAD`` bytes: older bytes
-are dropped and counted in ``bytes_skipped``, so boot noise of any length is passed
-over). After every chunk it feeds the held bytes to a fresh trial parser of each
+The detector keeps the chunks it has been fed: after a chunk in which nothing was
+recognised it holds at most the last ``LOOKAHEAD`` bytes (older bytes are dropped and
+counted in ``bytes_skipped``, so boot noise of any length is passed over and memory
+stays bounded). After every chunk it feeds the held bytes to a fresh trial parser of each
 candidate protocol, in a fixed order (binary protocols with checksums first, the
 generic text protocol last); the first one that decodes ``CONFIRM`` good frames wins.
 The held chunks are then replayed into a parser of that protocol with their own
@@ -52,7 +53,6 @@ class AutoParser(Parser):
             return self.parser.feed(data, t_host)
         if data:
             self._held.append((bytes(data), t_host))
-        self._trim()
         look = b"".join(chunk for chunk, _ in self._held)
         for make in self._candidates.values():
             trial = make()
@@ -62,6 +62,7 @@ class AutoParser(Parser):
                 parser.bytes_skipped += self.bytes_skipped
                 held, self._held = self._held, []
                 return [s for chunk, t in held for s in parser.feed(chunk, t)]
+        self._trim()
         return []
 
     def _trim(self) -> None:

@@ -14,7 +14,8 @@ Counters (``stats()``), all cumulative:
   that passed every check);
 * ``frames_bad``: records that failed a checksum or were malformed;
 * ``bytes_skipped``: bytes discarded while resynchronising;
-* ``values_rejected``: records with a non-finite or overflowed value (nan, inf, ovf);
+* ``values_rejected``: records with a non-finite or overflowed value (nan, inf, ovf,
+  or a magnitude beyond ``VALUE_LIMIT``);
 * ``packets_lost``: records missing according to the device's own counter;
 * ``lines_skipped``: well-formed text lines that carry no sample (headers, banners,
   command replies, record types the parser does not use);
@@ -28,7 +29,7 @@ import re
 
 from orientation.sample import Sample, Vec3
 
-__all__ = ["Parser", "LineParser", "parse_mag_scale", "new_vec3", "NONFINITE_WORDS"]
+__all__ = ["Parser", "LineParser", "parse_mag_scale", "new_vec3", "NONFINITE_WORDS", "VALUE_LIMIT"]
 
 #: ``new_vec3(Vec3, (x, y, z))`` builds a Vec3 without the NamedTuple's argument
 #: handling (half the cost on the hot paths of the parsers).
@@ -37,6 +38,10 @@ new_vec3 = tuple.__new__
 #: How firmware prints a value that is not a finite number (Arduino prints ``ovf``
 #: for floats beyond about 4.3e9).
 NONFINITE_WORDS = (b"nan", b"inf", b"ovf")
+#: Bound on the Euclidean norm of a record's raw values: a record beyond it (or with a
+#: nan or inf, for which ``not hypot(*values) < VALUE_LIMIT`` also holds) is rejected.
+#: Far above any real reading or counter, far below where a unit conversion overflows.
+VALUE_LIMIT = 1e18
 _TOKEN_SPLIT = re.compile(rb"[,;:\s]+")
 
 
@@ -147,6 +152,6 @@ def parse_mag_scale(mag_scale) -> float | None:
         scale = float(mag_scale)
     except (TypeError, ValueError):
         raise ValueError(f"mag_scale must be a number (uT per count), got {mag_scale!r}") from None
-    if not (scale > 0.0 and scale < float("inf")):
-        raise ValueError(f"mag_scale must be positive and finite (uT per count), got {mag_scale!r}")
+    if not 0.0 < scale <= 1e6:
+        raise ValueError(f"mag_scale must be positive and at most 1e6 (uT per count), got {mag_scale!r}")
     return scale

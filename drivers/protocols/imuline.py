@@ -35,10 +35,11 @@ A C snippet that prints it::
 
 from __future__ import annotations
 
+from math import hypot
 from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
-from .base import LineParser, new_vec3
+from .base import VALUE_LIMIT, LineParser, new_vec3
 from .checksum import xor8, xor_prefix
 
 __all__ = ["ImuLineParser", "encode", "OPTIONS"]
@@ -96,8 +97,7 @@ class ImuLineParser(LineParser):
             except ValueError:
                 self.values_rejected += 1
                 continue
-            total = sum(v)
-            if total - total != 0.0:
+            if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
                 self.values_rejected += 1
                 continue
             t_us = int(fields[0])

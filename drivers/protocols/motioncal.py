@@ -11,9 +11,10 @@ checksum and no device time: samples carry the host arrival time.
 
 from __future__ import annotations
 
+from math import hypot
 from orientation.sample import Sample, Vec3
 
-from .base import LineParser, new_vec3
+from .base import VALUE_LIMIT, LineParser, new_vec3
 
 __all__ = ["MotionCalParser", "encode", "OPTIONS"]
 
@@ -50,8 +51,7 @@ class MotionCalParser(LineParser):
             except ValueError:
                 self._skip_line(line[4:])
                 continue
-            total = sum(v)
-            if total - total != 0.0:
+            if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
                 self.values_rejected += 1
                 continue
             sa, sg, sm = scale

@@ -24,12 +24,13 @@ Without a ``t`` column, samples are stamped with the host arrival time.
 
 from __future__ import annotations
 
+from math import hypot
 from operator import itemgetter
 
 from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
-from .base import LineParser, new_vec3
+from .base import VALUE_LIMIT, LineParser, new_vec3
 
 __all__ = ["TextParser", "encode", "OPTIONS"]
 
@@ -112,8 +113,7 @@ class TextParser(LineParser):
             except ValueError:
                 self._skip_line(line)
                 continue
-            total = sum(v)
-            if total - total != 0.0:  # some value is nan or +-inf
+            if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
                 self.values_rejected += 1
                 continue
             gyr = new_vec3(Vec3, (v[0] * gs, v[1] * gs, v[2] * gs))

@@ -20,10 +20,11 @@ carry the host arrival time.
 
 from __future__ import annotations
 
+from math import hypot
 from orientation.quaternion import to_euler_zyx
 from orientation.sample import Sample, Vec3
 
-from .base import LineParser, new_vec3
+from .base import VALUE_LIMIT, LineParser, new_vec3
 from .checksum import crc16_xmodem, xor8, xor_prefix
 
 __all__ = ["VectorNavParser", "encode", "OPTIONS"]
@@ -87,8 +88,7 @@ class VectorNavParser(LineParser):
             except ValueError:
                 self._skip_line(line)
                 continue
-            total = sum(v)
-            if total - total != 0.0:
+            if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
                 self.values_rejected += 1
                 continue
             mag = new_vec3(Vec3, (v[0] * GAUSS, v[1] * GAUSS, v[2] * GAUSS))

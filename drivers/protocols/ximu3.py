@@ -16,9 +16,10 @@ device time (t = timestamp / 1e6 s). No checksum.
 
 from __future__ import annotations
 
+from math import hypot
 from orientation.sample import Sample, Vec3
 
-from .base import LineParser, new_vec3, parse_mag_scale
+from .base import VALUE_LIMIT, LineParser, new_vec3, parse_mag_scale
 
 __all__ = ["XImu3Parser", "encode", "OPTIONS"]
 
@@ -57,8 +58,7 @@ class XImu3Parser(LineParser):
                 except ValueError:
                     self._skip_line(line[2:])
                     continue
-                total = sum(v)
-                if total - total != 0.0:
+                if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
                     self.values_rejected += 1
                     continue
                 out.append(Sample(
@@ -88,8 +88,7 @@ class XImu3Parser(LineParser):
         except ValueError:
             self._skip_line(line[2:])
             return
-        total = sum(v)
-        if total - total != 0.0:
+        if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
             self.values_rejected += 1
             return
         scale = self._mag_scale

@@ -23,19 +23,22 @@ in ``messages_without_gyro``; a payload with a nan or inf anywhere counts in
 ``values_rejected``; a payload whose items overrun it counts in
 ``frames_bad``. Resync: a message that fails its checksum counts in ``frames_bad`` and
 the scan resumes one byte after its preamble. A declared length above
-``MAX_PAYLOAD`` is taken as a corrupt header. A message without SampleTimeFine is
+``MAX_PAYLOAD`` is taken as a corrupt header, and so is a header whose message is
+still incomplete while a complete valid message already follows it (a corrupted
+length must not hold up the messages behind it until its end arrives). A message without SampleTimeFine is
 stamped with the host arrival time.
 """
 
 from __future__ import annotations
 
+from math import hypot
 import struct
 from operator import itemgetter
 
 from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
-from .base import Parser, new_vec3, parse_mag_scale
+from .base import VALUE_LIMIT, Parser, new_vec3, parse_mag_scale
 
 __all__ = ["XsensParser", "encode", "build_message", "OPTIONS"]
 
@@ -116,6 +119,21 @@ class _Layout:
         self.ticks_at, self.counter_at = fields.get("ticks", -1), fields.get("counter", -1)
 
 
+def _complete_message_in(buf: bytes, start: int) -> bool:
+    """Whether a complete message with a valid checksum begins in buf[start:]."""
+    n = len(buf)
+    i = buf.find(b"\xfa\xff", start)
+    while 0 <= i and i + 4 <= n:
+        length, head = buf[i + 3], 4
+        if length == 0xFF and i + 6 <= n:
+            length, head = (buf[i + 4] << 8) | buf[i + 5], 6
+        end = i + head + length + 1
+        if end <= n and not sum(buf[i + 1:end]) & 0xFF:
+            return True
+        i = buf.find(b"\xfa\xff", i + 1)
+    return False
+
+
 class XsensParser(Parser):
     """Parser of Xsens MTData2 messages (see the module docstring)."""
 
@@ -162,7 +180,8 @@ class XsensParser(Parser):
                 length = (buf[i + 4] << 8) | buf[i + 5]
                 head = 6
             end = i + head + length + 1
-            if length > MAX_PAYLOAD or (end <= n and sum(buf[i + 1:end]) & 0xFF):
+            if (length > MAX_PAYLOAD or (end <= n and sum(buf[i + 1:end]) & 0xFF)
+                    or (end > n and _complete_message_in(buf, i + 2))):
                 self.frames_bad += 1
                 self.bytes_skipped += 1
                 i += 1
@@ -199,8 +218,7 @@ class XsensParser(Parser):
         if layout.gyr is None:
             self.messages_without_gyro += 1
             return
-        total = sum(v)  # every value of the payload: nan or inf anywhere makes it non-finite
-        if total - total != 0.0:
+        if not hypot(*v) < VALUE_LIMIT:  # nan, inf, or beyond any unit conversion
             self.values_rejected += 1
             return
         gyr = _vector(v, *layout.gyr)
