@@ -11,20 +11,22 @@ Resynchronisation, as WitMotion specifies it: when byte 0 is not 0x55 or byte 1 
 a known type, one byte is dropped; when the checksum fails (``frames_bad``), one byte
 is dropped and the scan goes on (0x55 also occurs inside payloads).
 
-Grouping: one Sample is made from the frames of one output period. Frames are
-collected in a group until either
+Grouping: one Sample is made from the frames of one output period. A device sends
+a period's frames in ascending type order (0x50 time, 0x51 accel, ... 0x59
+quaternion), so frames are collected in a group until either
 
-* a frame type that is already in the group arrives (the next period has begun): the
-  group is closed and a new one started with that frame; or
+* a frame arrives whose type is not above the previous frame's (the next period has
+  begun): the group is closed and a new one started with that frame; or
 * the group holds every type of the expected set: it is closed at once.
 
 The expected set is the ``frames`` option (e.g. ``"51,52,54"``) or, without it, the
-set of types learned from the stream: that of two consecutive groups closed by a
-repeat with the same types (so one period corrupted by noise at start-up is not
+set of types learned from the stream: that of two consecutive groups closed by the
+order rule with the same types (so one period corrupted by noise at start-up is not
 learned). Until it is known, a group is emitted one period late, when the next
-period's first frame arrives. A
-closed group without a gyro frame gives no Sample (``groups_without_gyro``). The
-Sample is stamped with the host arrival time of the chunk that closed the group.
+period's first frame arrives. A group that lost a frame to noise still gives a
+Sample (without that reading) when it has the gyro; a closed group without a gyro
+frame gives none (``groups_without_gyro``). The Sample is stamped with the host
+arrival time of the chunk that closed the group.
 
 Magnetometer counts have no fixed unit (it depends on the model's MAGTYPE register):
 give ``mag_scale`` in uT per count (e.g. from the datasheet, or the local field
@@ -86,6 +88,7 @@ class WitMotionParser(Parser):
 
     def _reset_stream(self) -> None:
         self._group: dict[int, tuple] = {}
+        self._last_type = 0  # type of the last frame added to the group
         self._expected = self._configured
         self._candidate: frozenset | None = None  # frame set of the last group closed by a repeat
 
@@ -98,6 +101,7 @@ class WitMotionParser(Parser):
         known = KNOWN_TYPES
         group = self._group
         expected = self._expected
+        last_type = self._last_type
         n = len(buf)
         i = 0
         skipped = bad = good = 0
@@ -116,7 +120,7 @@ class WitMotionParser(Parser):
                 i += 1
                 continue
             good += 1
-            if typ in group:
+            if typ <= last_type and group:
                 if expected is None:
                     types = frozenset(group)
                     if types == self._candidate:
@@ -125,11 +129,14 @@ class WitMotionParser(Parser):
                 self._emit(group, t_host, out)
                 group = {}
             group[typ] = unpack_from(buf, i)
+            last_type = typ
             i += FRAME_SIZE
             if expected is not None and len(group) >= len(expected) and expected <= group.keys():
                 self._emit(group, t_host, out)
                 group = {}
+                last_type = 0
         self._group = group
+        self._last_type = last_type
         self.bytes_skipped += skipped
         self.frames_bad += bad
         self.frames_good += good
