@@ -78,6 +78,15 @@ def test_mag_is_dropped_without_a_scale_and_scaled_with_one():
     assert s.mag == pytest.approx((15.0, -30.0, 0.15))
 
 
+def test_frames_outside_the_configured_set_are_not_grouped():
+    p = WitMotionParser(frames="51,52")
+    reply = frame(0x5F, (1, 2, 3, 4))
+    out = p.feed(period(1) + reply + period(2), 0.0)
+    assert len(out) == 2 and all(s.mag is None for s in out)
+    st = p.stats()
+    assert st["groups_without_gyro"] == 0 and st["frames_good"] == 9
+
+
 def test_group_without_gyro_is_counted_not_emitted():
     p = WitMotionParser(frames="51,52")
     out = p.feed(frame(0x51, (1, 2, 3, 0)) + frame(0x51, (1, 2, 3, 0)) + frame(0x52, (5, 5, 5, 0)), 0.0)

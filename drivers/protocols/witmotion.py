@@ -23,7 +23,8 @@ The expected set is the ``frames`` option (e.g. ``"51,52,54"``) or, without it, 
 set of types learned from the stream: that of two consecutive groups closed by the
 order rule with the same types (so one period corrupted by noise at start-up is not
 learned). Until it is known, a group is emitted one period late, when the next
-period's first frame arrives. A group that lost a frame to noise still gives a
+period's first frame arrives. Once the set is known, frames of other types (such as
+0x5F register replies) are checked and counted but not grouped. A group that lost a frame to noise still gives a
 Sample (without that reading) when it has the gyro; a closed group without a gyro
 frame gives none (``groups_without_gyro``). The Sample is stamped with the host
 arrival time of the chunk that closed the group.
@@ -90,7 +91,7 @@ class WitMotionParser(Parser):
         self._group: dict[int, tuple] = {}
         self._last_type = 0  # type of the last frame added to the group
         self._expected = self._configured
-        self._candidate: frozenset | None = None  # frame set of the last group closed by a repeat
+        self._candidate: frozenset | None = None  # frame set of the last group closed by the order rule
 
     def _extra_stats(self) -> dict:
         expected = None if self._expected is None else sorted(f"{t:02X}" for t in self._expected)
@@ -120,6 +121,9 @@ class WitMotionParser(Parser):
                 i += 1
                 continue
             good += 1
+            if expected is not None and typ not in expected:
+                i += FRAME_SIZE  # a type outside the set (e.g. a 0x5F register reply)
+                continue
             if typ <= last_type and group:
                 if expected is None:
                     types = frozenset(group)
