@@ -92,6 +92,7 @@ def test_bytes_written_to_the_pty_arrive_as_samples(pty_pair):
         assert st["frames_good"] >= 20 and st["port"] == pty_pair.path
         assert all(b.t > a.t for a, b in zip(run.samples, run.samples[1:]))  # the guard's work
         assert run.source.sensors == frozenset({"gyr", "acc"})
+        wait_for(lambda: run.source.status()["rate_hz"] > 0, pump=lambda: pty_pair.write(imu_lines(2.0, 10)))
 
 
 def test_auto_detects_witmotion_and_host_clock_stamps_it(pty_pair):
