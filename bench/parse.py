@@ -3,7 +3,7 @@
 Rates are samples per second of this process's CPU time (best of 5), so that other
 load on a shared machine does not distort them.
 
-    python bench/parse.py [N]
+    python bench/parse.py [N]      (package installed, or PYTHONPATH=. from the repository root)
 
 Samples carry gyro, acc and mag, and a quaternion is given to the encoders (so
 WitMotion sends its usual 0x51..0x54 frames plus 0x59, VectorNav sends $VNYMR).
