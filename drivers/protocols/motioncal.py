@@ -15,12 +15,11 @@ from math import hypot
 from orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3
+from .units import DEG, G
 
 __all__ = ["MotionCalParser", "encode", "OPTIONS"]
 
 OPTIONS = ()
-G = 9.80665
-DEG = 3.141592653589793 / 180.0
 #: record tag -> (acc, gyro, mag) scales to m/s^2, rad/s, uT
 SCALES = {b"Raw:": (G / 8192.0, DEG / 16.0, 0.1), b"Uni:": (1.0, 1.0, 1.0)}
 

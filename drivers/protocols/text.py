@@ -31,11 +31,10 @@ from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, LineParser, new_vec3
+from .units import DEG, G
 
 __all__ = ["TextParser", "encode", "OPTIONS"]
 
-G = 9.80665
-DEG = 3.141592653589793 / 180.0
 GYRO_UNITS = {"rad/s": 1.0, "deg/s": DEG, "mpu6050": DEG / 131.0}
 ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "g": G, "mg": G / 1000.0, "mpu6050": G / 16384.0}
 MAG_UNITS = {"ut": 1.0, "nt": 1e-3, "mt": 1e3, "g": 100.0, "mg": 0.1}

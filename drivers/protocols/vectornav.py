@@ -26,12 +26,11 @@ from orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3
 from .checksum import crc16_xmodem, xor8, xor_prefix
+from .units import DEG, GAUSS
 
 __all__ = ["VectorNavParser", "encode", "OPTIONS"]
 
 OPTIONS = ()
-GAUSS = 100.0  # uT per gauss
-RAD2DEG = 180.0 / 3.141592653589793
 #: message name -> (index of magX in the comma-separated fields, minimum field count)
 LAYOUTS = {b"VNYMR": (4, 13), b"VNQMR": (5, 14), b"VNIMU": (1, 12)}
 _HEX = frozenset(b"0123456789abcdefABCDEF")
@@ -117,7 +116,7 @@ def encode(sample: Sample, quaternion=None, *, message: str | None = None, check
     elif quaternion is None:
         raise ValueError(f"{message} carries an attitude: give the quaternion")
     elif message == "VNYMR":
-        yaw, pitch, roll = (float(x) * RAD2DEG for x in to_euler_zyx(quaternion))
+        yaw, pitch, roll = (float(x) / DEG for x in to_euler_zyx(quaternion))
         body = f"VNYMR,{yaw:+08.3f},{pitch:+08.3f},{roll:+08.3f}" + sensors
     elif message == "VNQMR":
         w, x, y, z = (float(c) for c in quaternion)

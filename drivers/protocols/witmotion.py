@@ -44,12 +44,11 @@ from orientation.quaternion import to_euler_zyx
 from orientation.sample import Sample, Vec3
 
 from .base import Parser, new_vec3, parse_mag_scale
+from .units import DEG, G
 
 __all__ = ["WitMotionParser", "encode", "decode_frame", "OPTIONS"]
 
 OPTIONS = ("mag_scale", "frames")
-G = 9.80665
-DEG = 3.141592653589793 / 180.0
 ACC_SCALE = 16.0 / 32768.0 * G  # m/s^2 per count
 GYRO_SCALE = 2000.0 / 32768.0 * DEG  # rad/s per count
 ANGLE_SCALE = 180.0 / 32768.0 * DEG  # rad per count

@@ -20,12 +20,11 @@ from math import hypot
 from orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3, parse_mag_scale
+from .units import DEG, G
 
 __all__ = ["XImu3Parser", "encode", "OPTIONS"]
 
 OPTIONS = ("mag_scale",)
-G = 9.80665
-DEG = 3.141592653589793 / 180.0
 
 
 class XImu3Parser(LineParser):
