@@ -31,24 +31,26 @@ from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, LineParser, new_vec3
-from .units import DEG, G
+from .units import DEG, GAUSS, G
 
 __all__ = ["TextParser", "encode", "OPTIONS"]
 
 GYRO_UNITS = {"rad/s": 1.0, "deg/s": DEG, "mpu6050": DEG / 131.0}
 ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "g": G, "mg": G / 1000.0, "mpu6050": G / 16384.0}
-MAG_UNITS = {"ut": 1.0, "nt": 1e-3, "mt": 1e3, "g": 100.0, "mg": 0.1}
+MAG_UNITS = {"uT": 1.0, "nT": 1e-3, "mT": 1e3, "G": GAUSS, "mG": GAUSS / 1000.0}
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 SEPARATORS = {",": b",", ";": b";", "tab": b"\t", "space": None}
 OPTIONS = ("columns", "gyro", "acc", "mag", "time", "sep")
 _AXES = {"g": ("gx", "gy", "gz"), "a": ("ax", "ay", "az"), "m": ("mx", "my", "mz")}
 
 
-def _unit(table: dict, value: str, what: str, fold_case: bool = False) -> float:
-    key = value.strip().lower() if fold_case else value.strip()
-    if key not in table:
+def _unit(table: dict, value: str, what: str) -> float:
+    """The factor of unit ``value`` (case-insensitive) in ``table``; ValueError naming the choices."""
+    folded = {name.lower(): factor for name, factor in table.items()}
+    key = str(value).strip().lower()
+    if key not in folded:
         raise ValueError(f"unknown {what} unit {value!r}; expected one of {', '.join(table)}")
-    return table[key]
+    return folded[key]
 
 
 class TextParser(LineParser):
@@ -87,10 +89,10 @@ class TextParser(LineParser):
             list(_AXES["m"]) if self._has_mag else []) + (["t"] if self.has_device_time else [])
         self._pick = itemgetter(*(names.index(c) for c in order))
         self._gyro_scale = _unit(GYRO_UNITS, gyro, "gyro")
-        self._acc_scale = _unit(ACC_UNITS, acc, "acc", fold_case=True)
-        self._mag_scale = _unit(MAG_UNITS, mag, "mag", fold_case=True)
+        self._acc_scale = _unit(ACC_UNITS, acc, "acc")
+        self._mag_scale = _unit(MAG_UNITS, mag, "mag")
         self._time_scale = _unit(TIME_UNITS, time, "time")
-        self._unwrap = CounterUnwrapper(2**32) if time in ("ms", "us") else None
+        self._unwrap = CounterUnwrapper(2**32) if self._time_scale < 1.0 else None  # ms, us counters
 
     def _reset_stream(self) -> None:
         if self._unwrap is not None:
@@ -145,8 +147,8 @@ def encode(sample: Sample, quaternion=None, *, columns: str = "t,ax,ay,az,gx,gy,
     Time in ms/us is printed as an unsigned 32-bit integer counter, in s with 6 decimals.
     """
     gs = _unit(GYRO_UNITS, gyro, "gyro")
-    as_ = _unit(ACC_UNITS, acc, "acc", fold_case=True)
-    ms = _unit(MAG_UNITS, mag, "mag", fold_case=True)
+    as_ = _unit(ACC_UNITS, acc, "acc")
+    ms = _unit(MAG_UNITS, mag, "mag")
     ts = _unit(TIME_UNITS, time, "time")
     nan3 = (float("nan"),) * 3
     a = sample.acc or nan3
@@ -160,7 +162,7 @@ def encode(sample: Sample, quaternion=None, *, columns: str = "t,ax,ay,az,gx,gy,
     for c in str(columns).split(","):
         c = c.strip()
         if c == "t":
-            fields.append(f"{sample.t:.6f}" if time == "s" else str(round(sample.t / ts) % 2**32))
+            fields.append(f"{sample.t:.6f}" if ts == 1.0 else str(round(sample.t / ts) % 2**32))
         elif c == "_":
             fields.append("0")
         else:
