@@ -6,7 +6,12 @@ import binascii
 
 import numpy as np
 
-__all__ = ["xor8", "xor_prefix", "crc16_xmodem"]
+__all__ = ["xor8", "xor_prefix", "crc16_xmodem", "HEX_BYTE", "parse_hex"]
+
+_DIGITS = "0123456789abcdefABCDEF"
+_DIGIT_BYTES = frozenset(_DIGITS.encode())
+#: Two hex digits (either case) as bytes -> their value; one dict lookup checks and parses.
+HEX_BYTE = {f"{a}{b}".encode(): int(a + b, 16) for a in _DIGITS for b in _DIGITS}
 
 
 def xor8(data: bytes) -> int:
@@ -31,6 +36,13 @@ def xor_prefix(data: bytes) -> bytes:
     ``prefix[b - 1]`` for a = 0): one pass in numpy checks every line of a chunk.
     """
     return np.bitwise_xor.accumulate(np.frombuffer(data, dtype=np.uint8)).tobytes()
+
+
+def parse_hex(digits: bytes) -> int | None:
+    """The value of a string of hex digits (either case), or None if it is not one."""
+    if not digits or any(d not in _DIGIT_BYTES for d in digits):
+        return None
+    return int(digits, 16)
 
 
 def crc16_xmodem(data: bytes) -> int:

@@ -40,13 +40,12 @@ from orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, LineParser, new_vec3
-from .checksum import xor8, xor_prefix
+from .checksum import HEX_BYTE, xor8, xor_prefix
 
 __all__ = ["ImuLineParser", "encode", "OPTIONS"]
 
 OPTIONS = ()
 _TAG = b"$IMU,"
-_HEX = frozenset(b"0123456789abcdefABCDEF")
 
 
 class ImuLineParser(LineParser):
@@ -65,7 +64,7 @@ class ImuLineParser(LineParser):
     def _parse_lines(self, text: bytes, lines: list[bytes], t_host: float, out: list[Sample]) -> None:
         unwrap = self._unwrap.unwrap
         prefix = xor_prefix(text)
-        hexdigits = _HEX
+        hex_byte = HEX_BYTE
         good = 0
         pos = -1  # offset in text of the current line, minus one
         for line in lines:
@@ -81,10 +80,10 @@ class ImuLineParser(LineParser):
                 line = line[start:]
                 base += start
             star = line.rfind(b"*")
-            checksum = line[star + 1:star + 3]
+            checksum = hex_byte.get(line[star + 1:star + 3])
             # XOR of the bytes between "$" (at base + 1) and "*" (at base + 1 + star)
-            if (star < 0 or len(checksum) != 2 or not hexdigits.issuperset(checksum)
-                    or line[star + 3:].strip() or prefix[base + star] ^ prefix[base + 1] != int(checksum, 16)):
+            if (star < 0 or checksum is None or line[star + 3:].strip()
+                    or prefix[base + star] ^ prefix[base + 1] != checksum):
                 self.frames_bad += 1
                 continue
             fields = line[5:star].split(b",")

@@ -25,7 +25,7 @@ from orientation.quaternion import to_euler_zyx
 from orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3
-from .checksum import crc16_xmodem, xor8, xor_prefix
+from .checksum import HEX_BYTE, crc16_xmodem, parse_hex, xor8, xor_prefix
 from .units import DEG, GAUSS
 
 __all__ = ["VectorNavParser", "encode", "OPTIONS"]
@@ -33,7 +33,6 @@ __all__ = ["VectorNavParser", "encode", "OPTIONS"]
 OPTIONS = ()
 #: message name -> (index of magX in the comma-separated fields, minimum field count)
 LAYOUTS = {b"VNYMR": (4, 13), b"VNQMR": (5, 14), b"VNIMU": (1, 12)}
-_HEX = frozenset(b"0123456789abcdefABCDEF")
 
 
 class VectorNavParser(LineParser):
@@ -64,12 +63,12 @@ class VectorNavParser(LineParser):
             body = line[start + 1:star]
             checksum = line[star + 1:].rstrip()
             if checksum != b"XX":
-                size = len(checksum)
-                if size == 2 and _HEX.issuperset(checksum):
+                xor = HEX_BYTE.get(checksum)
+                if xor is not None:
                     # XOR of the bytes between "$" (at base + 1 + start) and "*" (at base + 1 + star)
-                    valid = prefix[base + star] ^ prefix[base + 1 + start] == int(checksum, 16)
+                    valid = prefix[base + star] ^ prefix[base + 1 + start] == xor
                 else:
-                    valid = size == 4 and _HEX.issuperset(checksum) and crc16_xmodem(body) == int(checksum, 16)
+                    valid = len(checksum) == 4 and parse_hex(checksum) == crc16_xmodem(body)
                 if not valid:
                     self.frames_bad += 1
                     continue

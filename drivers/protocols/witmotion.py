@@ -40,6 +40,8 @@ from __future__ import annotations
 import struct
 from datetime import datetime
 
+import numpy as np
+
 from orientation.quaternion import to_euler_zyx
 from orientation.sample import Sample, Vec3
 
@@ -57,6 +59,9 @@ TIME, ACC, GYRO, ANGLE, MAG, QUAT = 0x50, 0x51, 0x52, 0x53, 0x54, 0x59
 KNOWN_TYPES = frozenset((*range(0x50, 0x5B), 0x5F))
 FRAME = struct.Struct("<BBhhhhB")
 FRAME_SIZE = 11
+_KNOWN_MASK = np.zeros(256, dtype=bool)
+_KNOWN_MASK[list(KNOWN_TYPES)] = True
+_NUMPY_RUN = 8  # frames from which a run is checked with numpy
 
 
 def _parse_frames_option(frames) -> frozenset | None:
@@ -70,6 +75,23 @@ def _parse_frames_option(frames) -> frozenset | None:
     if not types <= KNOWN_TYPES or GYRO not in types:
         raise ValueError(f"frames={frames!r} must be known WitMotion types (50..5A, 5F) including 52 (gyro)")
     return types
+
+
+def _valid_run(buf: bytes, i: int) -> int:
+    """How many valid frames follow each other from buf[i] (a 0x55): 0 if the first is not one.
+
+    The first frame is checked in Python; a longer run (the normal case: a chunk of
+    back-to-back frames) is then checked in one numpy pass instead of frame by frame.
+    """
+    if buf[i + 1] not in KNOWN_TYPES or sum(buf[i:i + 10]) & 0xFF != buf[i + 10]:
+        return 0
+    m = (len(buf) - i) // FRAME_SIZE
+    if m < _NUMPY_RUN:
+        return 1
+    rows = np.frombuffer(buf, dtype=np.uint8, count=m * FRAME_SIZE, offset=i).reshape(m, FRAME_SIZE)
+    valid = (rows[:, 0] == 0x55) & _KNOWN_MASK[rows[:, 1]] & (
+        (rows[:, :10].sum(axis=1, dtype=np.uint32) & 0xFF) == rows[:, 10])
+    return m if valid.all() else int(valid.argmin())
 
 
 class WitMotionParser(Parser):
@@ -97,8 +119,7 @@ class WitMotionParser(Parser):
         return {"groups_without_gyro": self.groups_without_gyro, "frame_set": expected}
 
     def _parse(self, buf: bytes, t_host: float, out: list[Sample]) -> int:
-        unpack_from = FRAME.unpack_from
-        known = KNOWN_TYPES
+        iter_unpack = FRAME.iter_unpack
         group = self._group
         expected = self._expected
         last_type = self._last_type
@@ -112,32 +133,34 @@ class WitMotionParser(Parser):
                 skipped += j - i
                 i = j
                 continue
-            typ = buf[i + 1]
-            if typ not in known or (sum(buf[i:i + 10]) & 0xFF) != buf[i + 10]:
-                if typ in known:
-                    bad += 1
+            run = _valid_run(buf, i)
+            if not run:
+                if buf[i + 1] in KNOWN_TYPES:
+                    bad += 1  # checksum failure
                 skipped += 1
                 i += 1
                 continue
-            good += 1
-            if expected is not None and typ not in expected:
-                i += FRAME_SIZE  # a type outside the set (e.g. a 0x5F register reply)
-                continue
-            if typ <= last_type and group:
-                if expected is None:
-                    types = frozenset(group)
-                    if types == self._candidate:
-                        expected = self._expected = types
-                    self._candidate = types
-                self._emit(group, t_host, out)
-                group = {}
-            group[typ] = unpack_from(buf, i)
-            last_type = typ
-            i += FRAME_SIZE
-            if expected is not None and len(group) >= len(expected) and expected <= group.keys():
-                self._emit(group, t_host, out)
-                group = {}
-                last_type = 0
+            good += run
+            end = i + run * FRAME_SIZE
+            for frame in iter_unpack(buf[i:end]):
+                typ = frame[1]
+                if expected is not None and typ not in expected:
+                    continue  # a type outside the set (e.g. a 0x5F register reply)
+                if typ <= last_type and group:
+                    if expected is None:
+                        types = frozenset(group)
+                        if types == self._candidate:
+                            expected = self._expected = types
+                        self._candidate = types
+                    self._emit(group, t_host, out)
+                    group = {}
+                group[typ] = frame
+                last_type = typ
+                if expected is not None and len(group) >= len(expected) and expected <= group.keys():
+                    self._emit(group, t_host, out)
+                    group = {}
+                    last_type = 0
+            i = end
         self._group = group
         self._last_type = last_type
         self.bytes_skipped += skipped
