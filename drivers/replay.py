@@ -195,6 +195,9 @@ _FALSE = {"0", "false", "no", "off"}
 def parse_replay_url(url: str) -> dict:
     """``replay:FILE?speed=2&loop=true&format=euroc&sort=true`` -> ReplaySource keyword arguments.
 
+    A raw serial capture replays through its protocol's parser:
+    ``replay:capture.bin?protocol=witmotion&rate=200`` (rate: Hz, for protocols without a clock).
+
     Returns {"path_or_recording": FILE, ...}; FILE is percent-decoded. ``speed`` is a positive
     number or "max"; ``loop``/``sort`` are booleans (true/false/1/0/yes/no/on/off). Anything
     else raises ValueError with the offending part.
@@ -225,8 +228,13 @@ def parse_replay_url(url: str) -> dict:
             if v not in _TRUE | _FALSE:
                 raise ValueError(f"replay {key} must be true or false, got {value!r}")
             kwargs[key] = v in _TRUE
-        elif key == "format":
-            kwargs["format"] = value
+        elif key in ("format", "protocol"):
+            kwargs[key] = value
+        elif key == "rate":
+            try:
+                kwargs["rate_hz"] = float(value)
+            except ValueError:
+                raise ValueError(f"replay rate must be a number (Hz), got {value!r}") from None
         else:
-            raise ValueError(f"unknown replay URL option {key!r} (known: speed, loop, format, sort)")
+            raise ValueError(f"unknown replay URL option {key!r} (known: speed, loop, format, sort, protocol, rate)")
     return kwargs

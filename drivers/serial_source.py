@@ -29,6 +29,7 @@ from __future__ import annotations
 import errno
 import threading
 import time
+from typing import Callable
 
 import serial
 
@@ -116,6 +117,8 @@ class SerialSource(Source):
         self._last_sample_at: float | None = None
         self._rate_mark: tuple[float, int] | None = None  # (host time, samples) of the last rate update
         self.rate_hz = 0.0
+        #: Called with every chunk of bytes as read, before parsing (``imutrack record --raw``).
+        self.raw_sink: Callable[[bytes], object] | None = None
 
     @property
     def name(self) -> str:
@@ -147,6 +150,8 @@ class SerialSource(Source):
                     self._lose(exc)
                     continue
                 if data:
+                    if self.raw_sink is not None:
+                        self.raw_sink(data)
                     self._deliver(data, time.monotonic(), sink)
         finally:
             self._close()

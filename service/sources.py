@@ -3,7 +3,11 @@
     sim                                   the simulated IMU (profile "random", 200 Hz)
     sim:PROFILE?rate=200&seed=0&speed=1   a given motion profile, rate (Hz), seed, speed
     replay:FILE?speed=1&loop=false        a recorded log, paced by its timestamps
-                                          (speed=max: as fast as possible; format=, sort=)
+                                          (speed=max: as fast as possible; format=, sort=;
+                                          a raw serial capture: protocol=P&rate=HZ)
+    serial:///dev/ttyUSB0?baud=115200&protocol=auto
+                                          a serial IMU (protocols: drivers.protocols; more
+                                          options in drivers.url)
 """
 
 from __future__ import annotations
@@ -65,7 +69,18 @@ def _open_replay(target: str, options: dict[str, str], url: str) -> Source:
         raise SourceUrlError(f"{target}: {exc.strerror or exc}") from None
 
 
-_OPENERS = {"sim": _open_sim, "replay": _open_replay}
+def _open_serial(target: str, options: dict[str, str], url: str) -> Source:
+    from drivers.serial_source import SerialSource
+    from drivers.url import parse_serial_url
+
+    try:
+        path, serial_options = parse_serial_url(url)
+        return SerialSource(path, **serial_options)
+    except ValueError as exc:
+        raise SourceUrlError(str(exc)) from None
+
+
+_OPENERS = {"sim": _open_sim, "replay": _open_replay, "serial": _open_serial}
 
 
 def open_source(url: str) -> Source:

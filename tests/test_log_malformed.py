@@ -12,7 +12,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers.logs import LogFormatError, open_log, read_imutrack_csv
-from drivers.logs.capture import register_capture_reader
 from drivers.logs.detect import detect_format
 
 FIXTURES = Path(__file__).parent / "fixtures"
@@ -186,14 +185,11 @@ def test_unknown_option_is_a_clear_error():
         open_log(FIXTURES / "xio", format="nope")
 
 
-def test_raw_capture_needs_a_registered_protocol_reader(tmp_path):
+def test_raw_capture_errors_are_clear(tmp_path):
     f = tmp_path / "cap.bin"
     f.write_bytes(b"\x55\x51" + bytes(9))
-    expect_error(f, None, "no raw-capture reader for protocol 'witmotion'", protocol="witmotion")
-    seen = []
-    register_capture_reader("test-proto", lambda path, **o: seen.append((path, o)) or "decoded")
-    assert open_log(f, protocol="test-proto", baud=9600) == "decoded"
-    assert seen == [(f, {"baud": 9600})]
+    expect_error(f, None, "no witmotion samples", protocol="witmotion")
+    expect_error(f, None, "unknown protocol", protocol="nope")
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

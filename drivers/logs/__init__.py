@@ -6,7 +6,7 @@ LogFormatError naming the file and line; a missing optional package (h5py, scipy
 MissingDependencyError naming the extra to install.
 """
 
-from .capture import read_capture, register_capture_reader
+from .capture import read_capture
 from .csvlog import CsvLogWriter, read_imutrack_csv
 from .detect import READERS, detect_format, open_log
 from .errors import LogFormatError, MissingDependencyError
@@ -22,5 +22,4 @@ __all__ = [
     "open_log",
     "read_capture",
     "read_imutrack_csv",
-    "register_capture_reader",
 ]

@@ -84,7 +84,7 @@ def open_log(path, *, format: str | None = None, protocol: str | None = None, **
     """Read any supported log into a Recording.
 
     ``format`` forces a reader (a key of READERS); ``protocol`` reads a raw serial capture
-    through the reader registered for that protocol (see capture.py). Other options go to
+    through that protocol's parser (see capture.py; ``rate_hz`` for protocols without a clock). Other options go to
     the reader (e.g. ``sort=True``, ``standardised=True`` for Sensor Logger).
 
     Policies shared by all readers: time that goes backwards is a LogFormatError naming the

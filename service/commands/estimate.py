@@ -41,6 +41,7 @@ def add_parser(commands) -> None:
     est.add_argument("--output", "-o", metavar="OUT", help="CSV to write (t_s, qw, qx, qy, qz, ...)")
     est.add_argument("--format", default=None, help="force the log format instead of recognising it")
     est.add_argument("--protocol", default=None, help="raw serial capture: the protocol its bytes are in")
+    est.add_argument("--rate", type=float, default=None, help="raw capture of a protocol without device time: its rate, Hz")
     est.add_argument("--mode", default="auto", choices=MODES, help="estimator mode (default: auto, from the sensors in the log)")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
@@ -160,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError("nothing to do: give --output OUT.csv and/or --compare")
     if args.plot and not args.compare:
         raise CommandError("--plot goes with --compare")
-    options = {k: v for k, v in (("format", args.format), ("protocol", args.protocol)) if v is not None}
+    options = {k: v for k, v in (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate)) if v is not None}
     try:
         recording = open_log(args.log, **options)
     except (LogFormatError, MissingDependencyError, ValueError) as exc:

@@ -43,11 +43,13 @@ def run(args: argparse.Namespace) -> int:
         source.raw_sink = raw.write
     metadata = {
         "device": source.name,
-        "protocol": getattr(source, "protocol_name", None) or "",
+        "protocol": getattr(source, "protocol", ""),
         "rate_hz": source.nominal_rate_hz or "",
     }
     try:
-        writer = CsvLogWriter(args.output, sorted(source.sensors), metadata, flush_interval_s=args.flush_interval)
+        # Every sensor gets its columns (empty fields when a reading is missing): a serial
+        # source may reveal its magnetometer only once its protocol is detected.
+        writer = CsvLogWriter(args.output, ("gyr", "acc", "mag"), metadata, flush_interval_s=args.flush_interval)
     except (OSError, ValueError) as exc:
         raise CommandError(f"{args.output}: {exc}") from None
     stop = threading.Event()

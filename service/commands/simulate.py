@@ -37,13 +37,23 @@ def add_parser(commands) -> None:
     sim.set_defaults(run=run)
 
 
-def _options(pairs: list[str]) -> dict[str, str]:
+def _value(text: str) -> int | float | str:
+    """An option value as a number when it reads as one (mag_scale=0.1), else the text."""
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _options(pairs: list[str]) -> dict:
     options = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
             raise CommandError(f"--option wants KEY=VALUE, got {pair!r}")
-        options[key] = value
+        options[key] = _value(value)
     return options
 
 
