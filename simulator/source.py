@@ -17,13 +17,14 @@ from drivers.source import Sink, Source
 from orientation.sample import Sample
 
 from .imu import ImuSpec, SimulatedImu
-from .profiles import make_profile
+from .profiles import Profile, make_profile
 
 __all__ = ["SimSource"]
 
 
 class SimSource(Source):
-    """Simulated IMU in real time. ``speed`` > 1 runs faster than real time."""
+    """Simulated IMU in real time: ``profile`` a name of simulator.profiles or a Profile;
+    ``speed`` > 1 runs faster than real time."""
 
     kind = "sim"
 
@@ -32,7 +33,7 @@ class SimSource(Source):
 
     def __init__(
         self,
-        profile: str = "random",
+        profile: "str | Profile" = "random",
         rate_hz: float = 200.0,
         seed: int = 0,
         spec: ImuSpec | None = None,
@@ -44,9 +45,9 @@ class SimSource(Source):
             raise ValueError("rate_hz must be > 0")
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
-        self.profile_name = profile
+        self.profile = make_profile(profile, seed=seed) if isinstance(profile, str) else profile
+        self.profile_name = profile if isinstance(profile, str) else type(profile).__name__
         self.seed = seed
-        self.profile = make_profile(profile, seed=seed)
         self.rate_hz = float(rate_hz)
         self.speed = float(speed)
         self._sensors = frozenset(sensors)

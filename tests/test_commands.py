@@ -54,8 +54,10 @@ def test_simulate_log_then_estimate_and_compare(tmp_path):
     assert np.array_equal(recording.batch.gyr, batch.gyr) and np.array_equal(recording.reference, truth.q)
 
     out = tmp_path / "est.csv"
-    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare")
+    png = tmp_path / "compare.png"
+    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare", "--plot", png)
     assert status == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     data, q = read_estimate(out)
     expected = fuse(recording.batch)
     assert np.array_equal(q, expected.q)  # 17 significant digits: exact

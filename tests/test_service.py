@@ -1,5 +1,6 @@
 """The service end to end: simulated IMU -> tracker -> real uvicorn on 127.0.0.1 -> HTTP."""
 
+import json
 import math
 import os
 import re
@@ -7,6 +8,7 @@ import signal
 import subprocess
 import sys
 import threading
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -168,3 +170,42 @@ def test_serve_refuses_a_bad_source_clearly():
         timeout=60,
     )
     assert result.returncode == 2 and "unknown source kind" in result.stderr and "Traceback" not in result.stderr
+
+
+def post(url: str, method: str = "POST") -> tuple[int, dict]:
+    request = urllib.request.Request(url, method=method, data=b"")
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as error:
+        return error.code, json.loads(error.read())
+
+
+def test_marg_estimate_is_absolute_and_tare_and_reset_work():
+    """Noisy simulated sensors at rest, tilted: marg converges to the true ENU orientation; tare/reset re-reference it."""
+    from simulator.profiles import Static
+
+    q_true = quat.from_euler_zyx([0.8, -0.3, 0.5])  # yaw 46 deg, pitch -17, roll 29
+    source = SimSource(Static(q_true), rate_hz=200.0, seed=1, speed=8.0)
+    tracker = Tracker(source, FusionFilter())
+    with running_server(create_app(tracker)) as url:
+        doc = wait_for(lambda: (lambda r: r[1] if r[0] == 200 and r[1]["t"] > 5.0 else None)(get_json(url + "/orientation")), what="5 s of data")
+        q = np.array([doc["quaternion"][c] for c in "wxyz"])
+        assert doc["mode"] == "marg" and "heading absolute" in doc["absolute"]
+        assert math.degrees(quat.angle_between(q, q_true)) < 1.0
+        assert set(doc["diagnostics"]) == {"gyro_bias_rad_s", "gyro_bias_sigma_rad_s", "rest", "mag_disturbed", "acc_rejected"}
+
+        status, tared = post(url + "/tare?kind=heading")
+        assert status == 200
+        assert abs(tared["euler_deg"]["yaw"]) < 0.5
+        assert math.isclose(tared["euler_deg"]["pitch"], doc["euler_deg"]["pitch"], abs_tol=0.5)
+        status, full = post(url + "/tare?kind=full")
+        assert status == 200 and math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
+        assert post(url + "/tare?kind=sideways")[0] == 422
+        status, cleared = post(url + "/tare", method="DELETE")
+        assert status == 200 and math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
+
+        status, _ = post(url + "/reset")
+        assert status == 200
+        later = wait_for(lambda: (lambda d: d if d["t"] > doc["t"] + 2.0 else None)(get_json(url + "/orientation")[1]), what="after reset")
+        assert math.degrees(quat.angle_between([later["quaternion"][c] for c in "wxyz"], q_true)) < 2.0

@@ -30,11 +30,10 @@ a flush is under way (it then lets that flush finish the job).
 
 from __future__ import annotations
 
-import io
 import math
 import os
-import re
 import time
+import warnings
 from datetime import datetime, timezone
 from typing import Callable, Iterable
 
@@ -292,12 +291,13 @@ def _metadata(lines: list[str], name: str) -> dict:
     return meta
 
 
-#: Any character a well-formed data body does not hold (digits, separators, signs, exponents).
-_NOT_PLAIN_NUMBERS = re.compile(r"[^0-9.,+\-eE\n]")
+#: Letters of 'nan' and 'inf', which numpy's parser takes but the format forbids. Any other
+#: stray character stops that parser early, which the row count then reveals.
+_FORBIDDEN_LETTERS = ("n", "N", "i", "I")
 
 
 def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
-    """(metadata lines, header, (N, C) floats) by numpy's C parser, or None to take the careful path.
+    """(metadata lines, header, (N, C) floats) parsed at C speed, or None to take the careful path.
 
     Only a log as CsvLogWriter writes it, timed in seconds, qualifies (integer t_ns needs
     exact int64 parsing): the eight metadata lines, the header,
@@ -309,15 +309,19 @@ def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
     if len(lines) <= METADATA_LINES + 1 or not text.endswith("\n") or "\r" in text:
         return None
     metadata, header, body = lines[:METADATA_LINES], lines[METADATA_LINES].split(","), lines[-1]
-    if header[0] != "t_s" or not all(m.startswith("#") for m in metadata) or _NOT_PLAIN_NUMBERS.search(body):
+    if header[0] != "t_s" or not all(m.startswith("#") for m in metadata) or any(c in body for c in _FORBIDDEN_LETTERS):
         return None
     # Missing readings are empty fields; numpy's parser wants a number in every field.
-    body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
-    try:
-        rows = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
-    except ValueError:
+    if ",," in body or ",\n" in body:
+        body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
+    rows_count = body.count("\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # numpy warns where it stops early
+        values = np.fromstring(body.replace("\n", ","), dtype=np.float64, sep=",")
+    if values.size != rows_count * len(header):  # a row of the wrong length, or text
         return None
-    if rows.shape[1] != len(header) or not np.all(np.isfinite(rows[:, :4])) or np.any(np.diff(rows[:, 0]) < 0):
+    rows = values.reshape(rows_count, len(header))
+    if not np.all(np.isfinite(rows[:, :4])) or np.any(np.diff(rows[:, 0]) < 0):
         return None
     return metadata, header, rows
 

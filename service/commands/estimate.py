@@ -101,13 +101,16 @@ def _write(path: str, recording, q: np.ndarray, result, args) -> None:
         + ",".join(columns)
         + "\n"
     )
+    row = ",".join(formats) + "\n"
     progress = Progress("writing", len(table))
     try:
         with open(path, "w", encoding="ascii", newline="\n") as out:
             out.write(header)
             for start in range(0, len(table), _CHUNK):
-                np.savetxt(out, table[start : start + _CHUNK], fmt=formats, delimiter=",")
-                progress.update(min(len(table), start + _CHUNK))
+                chunk = table[start : start + _CHUNK]
+                # One %-format of the whole chunk: no per-row Python call.
+                out.write((row * len(chunk)) % tuple(chunk.ravel().tolist()))
+                progress.update(start + len(chunk))
     except OSError as exc:
         raise CommandError(f"{path}: {exc.strerror or exc}") from None
 
