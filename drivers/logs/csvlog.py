@@ -315,9 +315,12 @@ def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
     if ",," in body or ",\n" in body:
         body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
     rows_count = body.count("\n")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)  # numpy warns where it stops early
-        values = np.fromstring(body.replace("\n", ","), dtype=np.float64, sep=",")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # older numpy warns where it stops early
+            values = np.fromstring(body.replace("\n", ","), dtype=np.float64, sep=",")
+    except ValueError:  # newer numpy raises there
+        return None
     if values.size != rows_count * len(header):  # a row of the wrong length, or text
         return None
     rows = values.reshape(rows_count, len(header))
