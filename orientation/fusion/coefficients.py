@@ -31,6 +31,7 @@ def coefficients(params: FusionParams, mode: str) -> list[float]:
         "gravity": params.gravity,
         "acc_hold_time": params.acc_hold_time,
         "tau_mag": params.tau_mag,
+        "mag_soft_max": rad(params.mag_soft_max_deg),
         "mag_min_norm": params.mag_min_norm,
         "mag_current_tau": params.mag_current_tau,
         "mag_ref_tau": params.mag_ref_tau,

@@ -30,6 +30,10 @@ class FusionParams:
             frame) keeps feeding the low-pass when readings are missing.
     Heading (magnetometer):
         tau_mag: s, time constant of the heading correction.
+        mag_soft_max_deg: deg, a rejected (disturbed) reading still pulls the heading with
+            the gain times Tukey's biweight (1 - (eps / mag_soft_max)^2)^2, eps the size of
+            the disturbance (relative norm change and dip change, as an angle); beyond it,
+            or with 0, the reading is not used.
         mag_min_norm: uT, readings below are skipped (zero vectors).
         mag_current_tau: s, low-pass of the field norm and dip used by the detector.
         mag_ref_tau: s, adaptation time of the reference norm and dip.
@@ -84,6 +88,7 @@ class FusionParams:
     acc_hold_time: float = 1.0
 
     tau_mag: float = 20.0
+    mag_soft_max_deg: float = 20.0
     mag_min_norm: float = 1.0
     mag_current_tau: float = 0.05
     mag_ref_tau: float = 20.0

@@ -93,7 +93,7 @@ COEF_FIELDS = (
     # tuning parameters in internal units (rad, rad/s, s, m/s^2, uT)
     "use_acc", "use_mag",
     "tau_acc", "acc_min_norm", "acc_max_dev", "gravity", "acc_hold_time",
-    "tau_mag", "mag_min_norm", "mag_current_tau", "mag_ref_tau", "mag_norm_th", "mag_dip_th",
+    "tau_mag", "mag_soft_max", "mag_min_norm", "mag_current_tau", "mag_ref_tau", "mag_norm_th", "mag_dip_th",
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
@@ -133,6 +133,7 @@ N_MAG_INVALID = _S["n_mag_invalid"]; N_MAG_REJECTED = _S["n_mag_rejected"]
 C_USE_ACC = _C["use_acc"]; C_USE_MAG = _C["use_mag"]; C_TAU_ACC = _C["tau_acc"]
 C_ACC_MIN = _C["acc_min_norm"]; C_ACC_DEV = _C["acc_max_dev"]; C_GRAVITY = _C["gravity"]
 C_ACC_HOLD = _C["acc_hold_time"]; C_TAU_MAG = _C["tau_mag"]; C_MAG_MIN = _C["mag_min_norm"]
+C_MAG_SOFT = _C["mag_soft_max"]
 C_MAG_CUR_TAU = _C["mag_current_tau"]; C_MAG_REF_TAU = _C["mag_ref_tau"]
 C_MAG_NORM_TH = _C["mag_norm_th"]; C_MAG_DIP_TH = _C["mag_dip_th"]
 C_MAG_MIN_UNDIST = _C["mag_min_undisturbed_time"]; C_MAG_MAX_REJ = _C["mag_max_rejection_time"]
@@ -618,12 +619,22 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     rx, ry, rz = gx - s[B], gy - s[B + 1], gz - s[B + 2]
     turning = rx * rx + ry * ry + rz * rz >= c[C_MAG_NEW_GYR] * c[C_MAG_NEW_GYR]
     track_disturbance(s, c, norm, math.atan2(-ez, h), dtm, turning)
-    if s[MAG_DIST] > 0.0:
-        if s[REJECT_T] < c[C_MAG_MAX_REJ]:
-            s[REJECT_T] += dtm
-            s[N_MAG_REJECTED] += 1.0
-            return
     target = 0.5 * math.pi - math.atan2(ey, ex)
+    if s[MAG_DIST] > 0.0 and s[REJECT_T] < c[C_MAG_MAX_REJ]:
+        # Rejected: a mildly disturbed field still carries heading information, so it keeps
+        # a pull with Tukey's biweight of the disturbance size, k (1 - (eps / eps_max)^2)^2
+        # for eps < eps_max (else none), eps^2 = (dnorm / ref_norm)^2 + ddip^2 (rad), the
+        # low-passed norm and dip against the reference.
+        s[REJECT_T] += dtm
+        s[N_MAG_REJECTED] += 1.0
+        if c[C_MAG_SOFT] > 0.0 and s[SEEN_MAG] > 0.0:
+            dn = (s[NORM_LP] - s[REF_NORM]) / s[REF_NORM]
+            dd = s[DIP_LP] - s[REF_DIP]
+            u = (dn * dn + dd * dd) / (c[C_MAG_SOFT] * c[C_MAG_SOFT])
+            if u < 1.0:
+                k = (1.0 - math.exp(-dtm / c[C_TAU_MAG])) * (1.0 - u) * (1.0 - u)
+                s[DELTA] = wrap(s[DELTA] + k * wrap(target - s[DELTA]))
+        return
     s[HEADING_AGE] = 0.0
     r20, r21, r22 = r6_row_z(s)
     if s[SEEN_MAG] == 0.0:
