@@ -44,18 +44,19 @@ def _has_rows(a) -> bool:
     return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
 
 
-def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, bias_in=None):
+def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, given=None):
     """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
 
-    bias_in (N, 3) rad/s: use this gyro bias instead of estimating it.
+    given (N, 4): per row, the gyro bias (rad/s) to use instead of estimating it, and the
+    heading time constant tau_mag (s) (the offline passes).
     Returns (q, bias, bias_sigma, flags, final state array)."""
     c = np.array(coefficients(params, mode))
-    if bias_in is not None:
+    if given is not None:
         c[_step.C_BIAS_EXTERNAL] = 1.0
     s = np.zeros(_step.N_STATE)
     w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
     _step.init_state(s, c, w, x, y, z)
-    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, bias_in)
+    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, given)
     return q, bias, sigma, flags, s
 
 

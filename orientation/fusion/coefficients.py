@@ -49,7 +49,6 @@ def coefficients(params: FusionParams, mode: str) -> list[float]:
         "bias_sigma_motion": rad(params.bias_sigma_motion_dps),
         "bias_sigma_rest": rad(params.bias_sigma_rest_dps),
         "bias_sigma_mag": rad(params.bias_sigma_mag_dps),
-        "gyro_scale_sigma": params.gyro_scale_sigma,
         "bias_clip": rad(params.bias_clip_dps),
         "bias_motion": float(params.bias_motion),
         "rest_tau": params.rest_tau,

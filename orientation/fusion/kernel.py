@@ -13,7 +13,7 @@ _run_compiled = _jit.njit(_step.run)
 COMPILED = _run_compiled is not None
 
 
-def _run_python(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, flags_out):
+def _run_python(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out):
     """Fallback: the same step() on lists of floats, row by row."""
     s_list = s.tolist()
     c_list = c.tolist()
@@ -22,7 +22,8 @@ def _run_python(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, fla
     for k, (g, a, m) in enumerate(zip(gyr.tolist(), acc.tolist(), mag.tolist())):
         dt = t_list[k] - t_list[k - 1] if k > 0 else 0.0
         if external:
-            s_list[_step.B:_step.B + 3] = bias_in[k].tolist()
+            s_list[_step.B:_step.B + 3] = given[k, :3].tolist()
+            c_list[_step.C_TAU_MAG] = float(given[k, 3])
         _step.step(s_list, c_list, g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2], dt)
         q_out[k] = _step.output(s_list)
         bias_out[k] = s_list[_step.B:_step.B + 3]
@@ -33,17 +34,20 @@ def _run_python(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, fla
     s[:] = s_list
 
 
-def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, bias_in=None):
+def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, given=None):
     """Run rows of (t (N,), gyr, acc, mag (N, 3), NaN = missing) from state s (updated in
-    place) with coefficients c; bias_in (N, 3) rad/s is used when c sets bias_external.
+    place) with coefficients c; given (N, 4) = (bias rad/s, tau_mag s) per row is used when
+    c sets bias_external.
     Returns q (N, 4), bias (N, 3), bias_sigma (N, 3), flags (N, 4) (see step.run)."""
     n = len(t)
-    if bias_in is None:
-        bias_in = np.zeros((n if c[_step.C_BIAS_EXTERNAL] > 0.0 else 1, 3))
+    if given is None:
+        if c[_step.C_BIAS_EXTERNAL] > 0.0:
+            raise ValueError("bias_external needs the given (N, 4) rows")
+        given = np.zeros((1, 4))
     q = np.empty((n, 4))
     bias = np.empty((n, 3))
     sigma = np.empty((n, 3))
     flags = np.empty((n, 4))
     runner = _run_compiled if COMPILED else _run_python
-    runner(s, c, t, gyr, acc, mag, bias_in, q, bias, sigma, flags)
+    runner(s, c, t, gyr, acc, mag, given, q, bias, sigma, flags)
     return q, bias, sigma, flags

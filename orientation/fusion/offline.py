@@ -6,7 +6,9 @@
        b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),
    the fixed-interval smoothing of a random-walk state from its two filtered estimates.
 2. Orientation. Forward and backward passes are repeated with the smoothed bias given
-   (not re-estimated) and the heading time constant tau_mag_offline. Each pass's low-pass lags in its own direction of time, so the
+   (not re-estimated). Knowing the bias, the gyro can carry the heading longer: the
+   heading time constant becomes offline_heading_budget / sigma_b (the heading a
+   one-sigma bias error turns over one time constant), within [tau_mag, tau_mag_offline]. Each pass's low-pass lags in its own direction of time, so the
    two estimates err in opposite directions and their mean cancels the lag. With the
    earth-frame difference e = q_b q_f* and its rotation vector r = 2 log e split into the
    vertical part r_z (heading) and the horizontal part r_h (inclination),
@@ -20,8 +22,6 @@
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 
@@ -38,10 +38,13 @@ def _reverse(t, gyr, acc, mag):
     return (-t[::-1].copy(), gyr_r, acc[::-1].copy(), mag[::-1].copy())
 
 
-def _backward(t, gyr, acc, mag, params, mode, q0=None, bias=None):
+def _backward(t, gyr, acc, mag, params, mode, q0=None, given=None):
     """A causal pass over the reversed log; outputs flipped back to forward order."""
-    rev_bias = None if bias is None else -bias[::-1].copy()
-    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev_bias)
+    rev = None
+    if given is not None:
+        rev = given[::-1].copy()
+        rev[:, :3] *= -1.0
+    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev)
     return q[::-1], -b[::-1], sigma[::-1], flags[::-1], s
 
 
@@ -50,6 +53,16 @@ def smoothed_bias(b_f, s_f, b_b, s_b) -> np.ndarray:
     w_f = 1.0 / np.maximum(s_f, 1e-12) ** 2
     w_b = 1.0 / np.maximum(s_b, 1e-12) ** 2
     return (w_f * b_f + w_b * b_b) / (w_f + w_b)
+
+
+def heading_time_constant(sigma, params) -> np.ndarray:
+    """Per-sample heading time constant (s) of the final passes, from the smoothed bias
+    deviation sigma (N, 3) rad/s: tau = offline_heading_budget / max(sigma), so that a
+    one-sigma bias error turns the heading by at most the budget, within
+    [tau_mag, tau_mag_offline]."""
+    budget = np.radians(params.offline_heading_budget_deg)
+    tau = budget / np.maximum(np.max(sigma, axis=1), 1e-12)
+    return np.clip(tau, params.tau_mag, max(params.tau_mag, params.tau_mag_offline))
 
 
 def combine(q_f, q_b, w_heading) -> np.ndarray:
@@ -67,11 +80,11 @@ def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
     bias = smoothed_bias(b_f, s_f, b_b, s_b)
     sigma = 1.0 / np.sqrt(1.0 / np.maximum(s_f, 1e-12) ** 2 + 1.0 / np.maximum(s_b, 1e-12) ** 2)
-    final = dataclasses.replace(params, tau_mag=params.tau_mag_offline)
-    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, final, mode, q0, bias)
+    given = np.column_stack((bias, heading_time_constant(sigma, params)))
+    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, given)
     if mode == "gyro" or len(t) == 0:
         return q_f, bias, sigma, flags_f, state
-    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, final, mode, q_f[-1], bias)
+    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], given)
     if mode == "imu":
         w_heading = np.zeros(len(t))
     else:

@@ -62,9 +62,6 @@ class FusionParams:
         bias_sigma_mag_dps: deg/s, noise of the vertical bias seen through the heading
             correction, for a correlation time of ``tau_mag`` (0: the magnetometer does
             not inform the bias).
-        gyro_scale_sigma: relative scale-factor uncertainty of the gyro (1 = 100 %); it adds
-            (gyro_scale_sigma |w|)^2 to the variances of the motion bias measurements, so
-            fast rotations inform the bias less.
         bias_clip_dps: deg/s, the estimate is clipped to +-this per axis.
         bias_motion: estimate the bias during motion (else only at rest).
     Rest detection:
@@ -73,8 +70,10 @@ class FusionParams:
         rest_th_gyr_dps: deg/s, bound on the rate and its deviation from its low-pass.
         rest_th_acc: m/s^2, bound on the accelerometer's deviation from its low-pass.
     Offline (fuse(..., offline=True)):
-        tau_mag_offline: s, heading time constant of the final forward and backward passes,
-            which run with the smoothed (known) bias, so the gyro can bridge longer.
+        tau_mag_offline: s, longest heading time constant of the final forward and backward
+            passes, which run with the smoothed (known) bias, so the gyro can bridge longer.
+        offline_heading_budget_deg: deg, those passes use the heading time constant
+            budget / sigma_b (sigma_b the smoothed bias deviation), in [tau_mag, tau_mag_offline].
         offline_heading_time: s, a pass that has gone this long without a heading
             correction counts its heading twice as uncertain when the passes are merged.
     Timing:
@@ -107,7 +106,6 @@ class FusionParams:
     bias_sigma_motion_dps: float = 0.1
     bias_sigma_rest_dps: float = 0.03
     bias_sigma_mag_dps: float = 0.5
-    gyro_scale_sigma: float = 0.0
     bias_clip_dps: float = 2.0
     bias_motion: bool = True
 
@@ -117,6 +115,7 @@ class FusionParams:
     rest_th_acc: float = 0.5
 
     tau_mag_offline: float = 45.0
+    offline_heading_budget_deg: float = 2.0
     offline_heading_time: float = 2.0
 
     max_dt: float = 0.5

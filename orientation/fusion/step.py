@@ -26,21 +26,40 @@ scalar first)
 * z(delta) = exp(delta e_z / 2): heading correction E6 -> ENU, a rotation about the
   vertical. With the field in E6, m6 = q_a q_g m (q_a q_g)*, the heading that turns its
   horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x); delta follows it
-  with a first-order gain k = 1 - exp(-dt_mag / tau_mag) (faster while starting):
-      delta <- delta + k wrap(delta_m - delta),
-  i.e. z(delta) <- exp(k e e_z / 2) * z(delta), skipped while the field is disturbed.
+  with a first-order gain k = 1 - exp(-dt_mag / tau_mag) (a running mean while starting):
+      e = wrap(delta_m - delta),   delta <- delta + k e,
+  i.e. z(delta) <- exp(k e e_z / 2) * z(delta).
+* Magnetic disturbances: the field norm |m| and dip atan2(-m6_z, |m6_xy|), low-passed
+  (mag_current_tau), are compared with a reference (adapting with mag_ref_tau while
+  undisturbed). Outside mag_norm_th / mag_dip_th the reading is disturbed: for at most
+  mag_max_rejection_time (paid back mag_rejection_factor times faster while undisturbed)
+  its gain is multiplied by Tukey's biweight (1 - (eps / mag_soft_max)^2)^2 of the
+  disturbance size eps^2 = (dnorm / norm_ref)^2 + ddip^2 (0 beyond mag_soft_max). A new
+  field whose norm and dip stay constant while the sensor turns becomes the reference
+  after mag_new_time (mag_new_first_time while the first reference is provisional).
 
 Gyro bias b (sensor frame, rad/s) has a Kalman filter with covariance P (3x3):
-  predict    P <- P + (sigma_drift^2 / T_forget) dt I
+  predict    P <- P + (sigma_drift^2 / T_forget) dt I   (variances capped at sigma_init^2)
   at rest    y = LP(w), C = I, R = sigma_rest^2 T_rest / dt
   in motion  a bias error db = b_true - b makes the estimate rotate by R6 db in E6
              (R6 = matrix of q_a q_g), which the inclination correction undoes at the
              rate w_c = r / dt (horizontal part). Passing R6 and R6 b through the same
              low-pass as the accelerometer (so that their lag matches w_c's),
                  y = -w_c + LP(R6 b)_xy,   C = LP(R6)_xy,   R = sigma_motion^2 tau_acc / dt
+  heading    likewise the vertical part, undone by the heading correction at the rate
+             k e / dt_mag, with row z of R6 and (R6 b)_z through the heading filter's
+             first-order low-pass (gain k):
+                 y = -k e / dt_mag + LP1(R6 b)_z,  C = LP1(R6)_z,  R = sigma_mag^2 tau_mag / dt_mag
   update     S = C P C' + R,  K = P C' S^-1,  b <- b + K (y - C b),  P <- P - K C P,
   then b is clipped to +-bias_clip. Measurement noises are noise levels over a
   correlation time, so the information gained per second does not depend on the rate.
+Rest: for rest_min_time, |w|, |w - LP(w)| < rest_th_gyr and |a - LP(a)| < rest_th_acc
+(2nd-order Butterworth low-passes, rest_tau).
+
+Bad input never enters the state: a non-finite gyro skips the integration, a missing (NaN)
+accelerometer or magnetometer reading skips its correction (the last accepted
+accelerometer, held in I, keeps feeding the low-pass for acc_hold_time), zero, infinite or
+gravity-free readings and intervals outside [0, max_dt] are skipped; each is counted.
 """
 
 from __future__ import annotations
@@ -72,6 +91,8 @@ STATE_FIELDS = (
     "acc_i_x", "acc_i_y", "acc_i_z",         # last accepted accelerometer in I, m/s^2
     "acc_age",                               # s since that reading
     "acc_raw_x", "acc_raw_y", "acc_raw_z",   # last accepted accelerometer, sensor frame
+    "acc_mean_x", "acc_mean_y", "acc_mean_z",  # start-up: time-weighted mean of acc_i
+    "acc_time",                              # s since the first accepted reading
     "rest_time", "rest",
     "mag_age", "mag_n", "mag_corrections", "heading_age",
     "hlp_20", "hlp_21", "hlp_22", "hlp_b",   # first-order low-pass (gain of the heading
@@ -97,8 +118,7 @@ COEF_FIELDS = (
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
-    "bias_sigma_rest", "bias_sigma_mag", "gyro_scale_sigma", "bias_clip", "bias_motion",
-    "bias_external",
+    "bias_sigma_rest", "bias_sigma_mag", "bias_clip", "bias_motion", "bias_external",
     "rest_tau", "rest_min_time", "rest_th_gyr", "rest_th_acc", "max_dt",
     # derived from the above and the interval dt (see ``refresh``)
     "dt",
@@ -114,6 +134,7 @@ N_COEF = len(COEF_FIELDS)
 
 # Integer constants (numba freezes module globals at compile time).
 QG = _S["qg_w"]; QA = _S["qa_w"]; DELTA = _S["delta"]; B = _S["b_x"]; P = _S["p_xx"]
+ACC_MEAN = _S["acc_mean_x"]; ACC_TIME = _S["acc_time"]
 ACC_I = _S["acc_i_x"]; ACC_AGE = _S["acc_age"]; ALP = _S["alp_x_x1"]; RLP = _S["rlp_00_x1"]
 RBLP = _S["rblp_x_x1"]; ACC_RAW = _S["acc_raw_x"]; RG = _S["rg_x_x1"]; RA = _S["ra_x_x1"]
 REST_TIME = _S["rest_time"]; REST = _S["rest"]
@@ -143,7 +164,6 @@ C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]; C_BIAS_FORGET = _C["bias_forgetting_t
 C_BIAS_DRIFT = _C["bias_sigma_drift"]; C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
 C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]; C_BIAS_CLIP = _C["bias_clip"]
 C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]; C_BIAS_EXTERNAL = _C["bias_external"]
-C_GYRO_SCALE_SIGMA = _C["gyro_scale_sigma"]
 C_BIAS_MOTION = _C["bias_motion"]; C_REST_TAU = _C["rest_tau"]; C_REST_MIN_T = _C["rest_min_time"]
 C_REST_TH_GYR = _C["rest_th_gyr"]; C_REST_TH_ACC = _C["rest_th_acc"]; C_MAX_DT = _C["max_dt"]
 C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
@@ -351,13 +371,13 @@ def settle_bias_filters(s, c):
 
 @_jitable
 def start_accelerometer(s, c, ax, ay, az):
-    """First accepted accelerometer reading: settle the low-passes on it and align q_a."""
+    """First accepted accelerometer reading: start the mean on it and align q_a."""
     s[SEEN_ACC] = 1.0
+    s[ACC_TIME] = 0.0
     for k in range(3):
-        butterworth_settle(s, ALP + 4 * k, s[ACC_I + k])
+        s[ACC_MEAN + k] = s[ACC_I + k]
     nx, ny, nz = qrot(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[ACC_I], s[ACC_I + 1], s[ACC_I + 2])
     align_inclination(s, nx, ny, nz)
-    settle_bias_filters(s, c)
     butterworth_settle(s, RA, ax)
     butterworth_settle(s, RA + 4, ay)
     butterworth_settle(s, RA + 8, az)
@@ -393,11 +413,28 @@ def accept_accelerometer(s, c, ax, ay, az):
 
 
 @_jitable
-def correct_inclination(s, c, dt, rate2):
-    """Low-pass a_I, align q_a with it, and update the bias from the correction rate.
+def start_inclination(s, c, dt):
+    """Start-up, for tau_acc after the first reading: q_a follows the time-weighted mean of
+    a_I so far, m <- m + (a_I - m) dt / T (T the time since the first reading), whose
+    error shrinks as T grows instead of decaying from one possibly accelerated sample.
+    Then the low-passes are settled on the mean and the regular correction takes over, and
+    the heading's start-up mean restarts (its earlier readings saw a rougher inclination)."""
+    s[ACC_TIME] += dt
+    w = dt / s[ACC_TIME]
+    for k in range(3):
+        s[ACC_MEAN + k] += w * (s[ACC_I + k] - s[ACC_MEAN + k])
+    nx, ny, nz = qrot(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[ACC_MEAN], s[ACC_MEAN + 1], s[ACC_MEAN + 2])
+    align_inclination(s, nx, ny, nz)
+    if s[ACC_TIME] >= c[C_TAU_ACC]:
+        for k in range(3):
+            butterworth_settle(s, ALP + 4 * k, s[ACC_MEAN + k])
+        settle_bias_filters(s, c)
+        s[MAG_CORR] = min(s[MAG_CORR], 1.0)
 
-    rate2: squared bias-corrected rate (rad/s)^2; scale-factor errors of the gyro look like
-    a bias proportional to it, so the measurement variance is sigma_motion^2 + (s |w|)^2."""
+
+@_jitable
+def correct_inclination(s, c, dt):
+    """Low-pass a_I, align q_a with it, and update the bias from the correction rate."""
     lx = butterworth(s, ALP, c, C_ACC_BW, s[ACC_I])
     ly = butterworth(s, ALP + 4, c, C_ACC_BW, s[ACC_I + 1])
     lz = butterworth(s, ALP + 8, c, C_ACC_BW, s[ACC_I + 2])
@@ -418,9 +455,7 @@ def correct_inclination(s, c, dt, rate2):
         # innovation y - C b with y = -r / dt + LP(R6 b)_xy, C = LP(R6)_xy
         e0 = -rx / dt + rbx - (c00 * bx + c01 * by + c02 * bz)
         e1 = -ry / dt + rby - (c10 * bx + c11 * by + c12 * bz)
-        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * rate2
-        r = (c[C_BIAS_R_MOTION] + scale2 * c[C_TAU_ACC]) / dt
-        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, r)
+        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, c[C_BIAS_R_MOTION] / dt)
 
 
 @_jitable
@@ -663,8 +698,7 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
             and k == k_tau and dtm > 0.0):
         c0, c1, c2 = s[HLP], s[HLP + 1], s[HLP + 2]
         innovation = -k * e / dtm + s[HLP + 3] - (c0 * s[B] + c1 * s[B + 1] + c2 * s[B + 2])
-        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * (rx * rx + ry * ry + rz * rz)
-        kalman_update1(s, c0, c1, c2, innovation, (c[C_BIAS_R_MAG] + scale2 * c[C_TAU_MAG]) / dtm)
+        kalman_update1(s, c0, c1, c2, innovation, c[C_BIAS_R_MAG] / dtm)
         clip_bias(s, c)
 
 
@@ -718,8 +752,10 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         if accept_accelerometer(s, c, ax, ay, az) and s[SEEN_ACC] == 0.0:
             start_accelerometer(s, c, ax, ay, az)
         elif dt > 0.0 and s[SEEN_ACC] > 0.0 and s[ACC_AGE] <= c[C_ACC_HOLD]:
-            rx, ry, rz = gx - s[B], gy - s[B + 1], gz - s[B + 2]
-            correct_inclination(s, c, dt, rx * rx + ry * ry + rz * rz if gyr_ok else 0.0)
+            if s[ACC_TIME] < c[C_TAU_ACC]:
+                start_inclination(s, c, dt)
+            else:
+                correct_inclination(s, c, dt)
         s[ACC_AGE] += dt
 
     if dt > 0.0:
@@ -736,20 +772,21 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
 
 
 @_jitable
-def run(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, flags_out):
+def run(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out):
     """Batch loop: step through rows k of t (N,), gyr/acc/mag (N, 3) (NaN = missing),
     writing q_out (N, 4), bias_out (N, 3) rad/s, sigma_out (N, 3) rad/s and flags_out
     (N, 4) = (rest, mag_disturbed, acc_rejected, heading_age s). dt of row 0 is 0
-    (initialisation). With c[bias_external] set, the bias is taken from bias_in (N, 3)
-    instead of being estimated."""
+    (initialisation). With c[bias_external] set (the offline passes), row k of given
+    (N, 4) supplies the bias (rad/s, columns 0-2; not estimated) and tau_mag (s, column 3)."""
     n = t.shape[0]
     external = c[C_BIAS_EXTERNAL] > 0.0
     for k in range(n):
         dt = t[k] - t[k - 1] if k > 0 else 0.0
         if external:
-            s[B] = bias_in[k, 0]
-            s[B + 1] = bias_in[k, 1]
-            s[B + 2] = bias_in[k, 2]
+            s[B] = given[k, 0]
+            s[B + 1] = given[k, 1]
+            s[B + 2] = given[k, 2]
+            c[C_TAU_MAG] = given[k, 3]
         step(s, c, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
              mag[k, 0], mag[k, 1], mag[k, 2], dt)
         w, x, y, z = output(s)
