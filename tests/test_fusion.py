@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from orientation import quaternion as quat
 from orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
@@ -354,3 +356,48 @@ def test_imu_mode_heading_is_relative_to_q0():
     r1 = fuse(b, mode="imu", q0=quat.multiply(turn, quat.from_euler_zyx([0.2, 0.1, 0.0])))
     assert deg(np.max(quat.angle_between(r1.q, quat.multiply(turn, r0.q)))) < 1e-4
     assert deg(np.max(error_angles(r0.q, truth).inclination)) < 1e-4
+
+
+def test_python_fallback_kernel_equals_compiled():
+    from orientation.fusion import kernel
+    from orientation.fusion import step as fstep
+    from orientation.fusion.coefficients import coefficients
+
+    if not kernel.COMPILED:
+        pytest.skip("numba not available: only the fallback exists")
+    batch, _ = noisy_log(n=1500)
+    outs = []
+    for runner in (kernel._run_compiled, kernel._run_python):
+        c = np.array(coefficients(FusionParams(), "marg"))
+        s = np.zeros(fstep.N_STATE)
+        fstep.init_state(s, c, 1.0, 0.0, 0.0, 0.0)
+        n = len(batch)
+        out = [np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))]
+        runner(s, c, batch.t, batch.gyr, batch.acc, batch.mag, np.zeros((1, 4)), *out)
+        outs.append(out + [s])
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+
+
+def test_reset_returns_to_the_initial_state():
+    batch, _ = noisy_log(n=500)
+    f = FusionFilter(q0=(0.0, 1.0, 0.0, 0.0))
+    fresh = f.state()
+    run_stream(batch, f)
+    f.tare("full")
+    assert f.state() != fresh
+    f.reset()
+    assert f.state() == fresh
+
+
+@settings(max_examples=100, deadline=None)
+@given(ypr=st.tuples(st.floats(-math.pi, math.pi), st.floats(-1.5707, 1.5707), st.floats(-math.pi, math.pi)),
+       dip=st.floats(-1.3, 1.3))
+def test_static_start_is_exact_in_any_orientation(ypr, dip):
+    """Initialisation from the first readings: exact for any orientation and field dip."""
+    truth = quat.from_euler_zyx(ypr)
+    m_e = 45.0 * np.array([0.0, math.cos(dip), -math.sin(dip)])
+    t = np.arange(0, 0.2, 0.01)
+    b = simulate(np.tile(truth, (len(t), 1)), t, mag_earth=np.tile(m_e, (len(t), 1)))
+    r = fuse(SampleBatch(t, np.zeros((len(t), 3)), b.acc, b.mag), mode="marg")
+    assert deg(np.max(error_angles(r.q, np.tile(truth, (len(t), 1))).total)) < 1e-4

@@ -23,6 +23,9 @@ scalar first)
   takes the filtered direction n = q_a a_lp q_a* / |.| onto e_z is applied through the
   exponential map:
       r = atan2(|n_xy|, n_z) (n_y, -n_x, 0) / |n_xy|,    q_a <- exp(r / 2) * q_a.
+  Start-up: for the first tau_acc seconds a_lp is the time-weighted mean of a_I so far
+  (its error shrinks with the window instead of decaying from one possibly accelerated
+  first reading); then the low-passes are settled on it and bias estimation in motion starts.
 * z(delta) = exp(delta e_z / 2): heading correction E6 -> ENU, a rotation about the
   vertical. With the field in E6, m6 = q_a q_g m (q_a q_g)*, the heading that turns its
   horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x); delta follows it
