@@ -401,3 +401,20 @@ def test_static_start_is_exact_in_any_orientation(ypr, dip):
     b = simulate(np.tile(truth, (len(t), 1)), t, mag_earth=np.tile(m_e, (len(t), 1)))
     r = fuse(SampleBatch(t, np.zeros((len(t), 3)), b.acc, b.mag), mode="marg")
     assert deg(np.max(error_angles(r.q, np.tile(truth, (len(t), 1))).total)) < 1e-4
+
+
+def test_start_in_a_disturbed_field_recovers_after_the_new_field_is_accepted():
+    t = np.arange(0, 100, 0.01)
+    q = wobble(t, yaw_rate=0.6, amp=0.5)  # turning faster than mag_new_min_gyr_dps
+    m_e = np.tile(M_EARTH, (len(t), 1))
+    m_e[t < 20] += [20.0, 0.0, 15.0]  # the first field (the reference) is a disturbed one
+    r = fuse(simulate(q, t, mag_earth=m_e), mode="marg")
+    heading = deg(error_angles(r.q, q).heading)
+    assert heading[1000] > 20  # online there is no telling which field is the true one
+    p = FusionParams()
+    accepted = 20 + p.mag_new_time  # the true field looks disturbed until then
+    assert r.mag_disturbed[(t > 21) & (t < accepted - 1)].all()
+    assert not r.mag_disturbed[t > accepted + 1].any()
+    after = heading[t > accepted + 1]
+    assert np.all(np.diff(after) < 1e-6)  # then it converges with tau_mag
+    assert after[-1] < 0.1 * after[0]

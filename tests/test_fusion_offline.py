@@ -100,3 +100,12 @@ def test_offline_imu_mode_keeps_the_relative_heading_of_the_forward_pass():
     assert r.mode == "imu"
     assert deg(np.max(error_angles(r.q, q).inclination)) < 1e-4
     assert deg(np.max(error_angles(r.q, q).heading)) < 1e-4  # exact gyro: start heading kept
+
+
+def test_offline_knows_the_true_field_when_the_log_starts_disturbed():
+    t = np.arange(0, 80, 0.01)
+    q = wobble(t, yaw_rate=0.6, amp=0.5)
+    m_e = np.tile(M_EARTH, (len(t), 1))
+    m_e[t < 20] += [20.0, 0.0, 15.0]
+    r = fuse(simulate(q, t, mag_earth=m_e), mode="marg", offline=True)
+    assert deg(np.max(error_angles(r.q, q).heading)) < 0.2

@@ -44,11 +44,13 @@ def _has_rows(a) -> bool:
     return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
 
 
-def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, given=None):
+def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, given=None,
+               field=None):
     """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
 
     given (N, 4): per row, the gyro bias (rad/s) to use instead of estimating it, and the
-    heading time constant tau_mag (s) (the offline passes).
+    heading time constant tau_mag (s); field: (norm uT, dip rad) of the undisturbed field,
+    known from the start (both for the offline passes).
     Returns (q, bias, bias_sigma, flags, final state array)."""
     c = np.array(coefficients(params, mode))
     if given is not None:
@@ -56,6 +58,8 @@ def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, given
     s = np.zeros(_step.N_STATE)
     w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
     _step.init_state(s, c, w, x, y, z)
+    if field is not None:
+        _step.set_reference_field(s, *field)
     q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, given)
     return q, bias, sigma, flags, s
 

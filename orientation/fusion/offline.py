@@ -19,6 +19,9 @@
    In imu mode the backward pass starts from the forward pass's last orientation and the
    heading is the forward pass's (it is relative to the start); gyro mode returns the
    forward pass with the smoothed bias.
+   Both final passes know the undisturbed field from the start: its norm and dip are the
+   medians over the whole log, so a log that starts in a disturbed field is not taken
+   for the reference.
 """
 
 from __future__ import annotations
@@ -38,13 +41,26 @@ def _reverse(t, gyr, acc, mag):
     return (-t[::-1].copy(), gyr_r, acc[::-1].copy(), mag[::-1].copy())
 
 
-def _backward(t, gyr, acc, mag, params, mode, q0=None, given=None):
+def reference_field(q, mag, min_norm):
+    """(norm uT, dip rad) of the undisturbed field: medians over the log of the readings'
+    norm and dip (angle below the horizon, with the orientations q (N, 4)), robust while
+    disturbances last less than half of it. None without usable readings."""
+    norm = np.linalg.norm(mag, axis=1)
+    keep = np.isfinite(norm) & (norm >= min_norm)
+    if not np.any(keep):
+        return None
+    m_e = quat.rotate(q[keep], mag[keep])
+    dip = np.arctan2(-m_e[:, 2], np.hypot(m_e[:, 0], m_e[:, 1]))
+    return float(np.median(norm[keep])), float(np.median(dip))
+
+
+def _backward(t, gyr, acc, mag, params, mode, q0=None, given=None, field=None):
     """A causal pass over the reversed log; outputs flipped back to forward order."""
     rev = None
     if given is not None:
         rev = given[::-1].copy()
         rev[:, :3] *= -1.0
-    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev)
+    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev, field)
     return q[::-1], -b[::-1], sigma[::-1], flags[::-1], s
 
 
@@ -76,15 +92,16 @@ def combine(q_f, q_b, w_heading) -> np.ndarray:
 
 def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     """Acausal estimate over arrays; returns (q, bias, bias_sigma, flags, final state)."""
-    _, b_f, s_f, _, _ = run_online(t, gyr, acc, mag, params, mode, q0)
+    q_1, b_f, s_f, _, _ = run_online(t, gyr, acc, mag, params, mode, q0)
     _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
     bias = smoothed_bias(b_f, s_f, b_b, s_b)
     sigma = 1.0 / np.sqrt(1.0 / np.maximum(s_f, 1e-12) ** 2 + 1.0 / np.maximum(s_b, 1e-12) ** 2)
     given = np.column_stack((bias, heading_time_constant(sigma, params)))
-    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, given)
+    field = reference_field(q_1, mag, params.mag_min_norm) if mode == "marg" else None
+    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, given, field)
     if mode == "gyro" or len(t) == 0:
         return q_f, bias, sigma, flags_f, state
-    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], given)
+    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], given, field)
     if mode == "imu":
         w_heading = np.zeros(len(t))
     else:

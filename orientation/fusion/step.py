@@ -294,6 +294,15 @@ def init_state(s, c, w, x, y, z):
     s[P + 5] = v
 
 
+def set_reference_field(s, norm, dip):
+    """Start with a confirmed reference field (uT, rad), e.g. one known from the whole log."""
+    s[REF_NORM] = norm
+    s[REF_DIP] = dip
+    s[CAND_NORM] = norm
+    s[CAND_DIP] = dip
+    s[REF_STATE] = 2.0
+
+
 @_jitable
 def output(s):
     """The estimate q = z(delta) q_a q_g (sensor -> ENU, or the mode's frame)."""
