@@ -103,7 +103,7 @@ class FusionParams:
     bias_sigma_init_dps: float = 0.5
     bias_forgetting_time: float = 100.0
     bias_sigma_drift_dps: float = 0.1
-    bias_sigma_motion_dps: float = 0.1
+    bias_sigma_motion_dps: float = 0.05
     bias_sigma_rest_dps: float = 0.03
     bias_sigma_mag_dps: float = 0.5
     bias_clip_dps: float = 2.0
