@@ -116,7 +116,7 @@ class FusionParams:
 
     tau_mag_offline: float = 45.0
     offline_heading_budget_deg: float = 2.0
-    offline_heading_time: float = 2.0
+    offline_heading_time: float = 20.0
 
     max_dt: float = 0.5
 
