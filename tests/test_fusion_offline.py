@@ -28,9 +28,10 @@ def test_reversed_gyro_integrates_back_to_the_start():
 
 
 def test_smoothed_bias_is_the_inverse_variance_mean():
-    b = smoothed_bias(np.array([[1.0, 0, 0]]), np.array([[1.0, 1, 1]]),
-                      np.array([[3.0, 0, 0]]), np.array([[2.0, 1, 1]]))
+    b, s = smoothed_bias(np.array([[1.0, 0, 0]]), np.array([[1.0, 1, 1]]),
+                         np.array([[3.0, 0, 0]]), np.array([[2.0, 1, 1]]))
     np.testing.assert_allclose(b, [[(1 / 1 + 3 / 4) / (1 + 1 / 4), 0, 0]])
+    np.testing.assert_allclose(s, [[(1 + 1 / 4) ** -0.5, 0.5 ** 0.5, 0.5 ** 0.5]])
 
 
 def test_combine_takes_mean_inclination_and_weighted_heading():

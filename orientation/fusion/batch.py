@@ -87,7 +87,5 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
         q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode, q0)
     else:
         q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)
-    counts = {name[2:]: int(s[_step.STATE_FIELDS.index(name)])
-              for name in _step.STATE_FIELDS if name.startswith("n_")}
     return FusionResult(q, bias, sigma, flags[:, 0] > 0, flags[:, 1] > 0, flags[:, 2] > 0,
-                        mode, FRAMES[mode], counts)
+                        mode, FRAMES[mode], _step.counts(s))

@@ -18,8 +18,6 @@ __all__ = ["FusionFilter"]
 
 _NAN = float("nan")
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
-_COUNTERS = ("n_samples", "n_dt_bad", "n_gyr_bad", "n_acc_missing", "n_acc_invalid",
-             "n_acc_rejected", "n_mag_missing", "n_mag_invalid", "n_mag_rejected")
 
 
 def _unit(q) -> tuple[float, float, float, float]:
@@ -73,9 +71,11 @@ class FusionFilter:
             raise ValueError(f'tare kind must be "heading" or "full", got {kind!r}')
 
     def clear_tare(self) -> None:
+        """Drop the tare offset: the output is the filter's own frame again."""
         self._tare = _IDENTITY
 
     def state(self) -> FusionState:
+        """Snapshot of everything that evolves (and the tare offset), for ``restore``."""
         return FusionState(self._requested, self._tare, tuple(self._s))
 
     def restore(self, state: FusionState) -> None:
@@ -131,5 +131,5 @@ class FusionFilter:
             "rest": s[_step.REST] > 0.0,
             "mag_disturbed": s[_step.MAG_DIST] > 0.0,
             "acc_rejected": s[_step.ACC_REJ] > 0.0,
-            "counts": {name[2:]: int(s[_step.STATE_FIELDS.index(name)]) for name in _COUNTERS},
+            "counts": _step.counts(s),
         }

@@ -1,27 +1,27 @@
 """Offline (acausal) fusion of a whole log: forward-backward passes and their fusion.
 
 1. Bias smoothing. A forward pass and a backward pass (time reversed: t -> -t, gyro
-   negated and shifted by one row, so the reversed bias is -b) each estimate the bias with its standard
-   deviation; at each sample the two are fused by inverse variance per axis,
-       b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),
+   negated and shifted by one row, so the reversed bias is -b) each estimate the bias and
+   its standard deviation; per sample and axis the two are fused by inverse variance,
+       b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),  1/s_s^2 = 1/s_f^2 + 1/s_b^2,
    the fixed-interval smoothing of a random-walk state from its two filtered estimates.
-2. Orientation. Forward and backward passes are repeated with the smoothed bias given
+2. Final passes. Forward and backward passes are repeated with the smoothed bias given
    (not re-estimated). Knowing the bias, the gyro can carry the heading longer: the
-   heading time constant becomes offline_heading_budget / sigma_b (the heading a
-   one-sigma bias error turns over one time constant), within [tau_mag, tau_mag_offline]. Each pass's low-pass lags in its own direction of time, so the
-   two estimates err in opposite directions and their mean cancels the lag. With the
-   earth-frame difference e = q_b q_f* and its rotation vector r = 2 log e split into the
-   vertical part r_z (heading) and the horizontal part r_h (inclination),
+   heading time constant is offline_heading_budget / max(s_s) (the heading a one-sigma
+   bias error turns in one time constant), within [tau_mag, tau_mag_offline]. Both passes
+   know the undisturbed field from the start (norm and dip: medians over the whole log),
+   so a log that starts in a disturbed field does not take it for the reference.
+3. Merge. Each pass lags in its own direction of time, so the two err in opposite
+   directions and their mean cancels the lag. With the earth-frame difference
+   e = q_b q_f* and its rotation vector r = 2 log e split into the vertical part r_z
+   (heading) and the horizontal part r_h (inclination), applied through the exponential:
        q = exp((r_h / 2 + w_z r_z) / 2) q_f,        w_z = v_f / (v_f + v_b),
    v = 1 + (heading_age / offline_heading_time)^2 the relative heading variance of a pass
-   that has gone heading_age seconds without a magnetometer correction (disturbances,
-   missing readings): the heading comes from the pass that saw the field most recently.
-   In imu mode the backward pass starts from the forward pass's last orientation and the
-   heading is the forward pass's (it is relative to the start); gyro mode returns the
-   forward pass with the smoothed bias.
-   Both final passes know the undisturbed field from the start: its norm and dip are the
-   medians over the whole log, so a log that starts in a disturbed field is not taken
-   for the reference.
+   that has gone heading_age seconds without a magnetometer correction: the heading leans
+   on the pass that saw the field most recently.
+In imu mode the backward pass starts from the forward pass's last orientation and the
+heading is the forward pass's (it is relative to the start); gyro mode returns the
+forward pass with the smoothed bias.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ import numpy as np
 from .. import quaternion as quat
 from .batch import run_online
 
-__all__ = ["run_offline", "smoothed_bias", "combine"]
+__all__ = ["run_offline", "smoothed_bias", "heading_time_constant", "reference_field", "combine"]
 
 
 def _reverse(t, gyr, acc, mag):
@@ -64,11 +64,12 @@ def _backward(t, gyr, acc, mag, params, mode, q0=None, given=None, field=None):
     return q[::-1], -b[::-1], sigma[::-1], flags[::-1], s
 
 
-def smoothed_bias(b_f, s_f, b_b, s_b) -> np.ndarray:
-    """Inverse-variance fusion of two bias estimates (N, 3) with deviations (N, 3)."""
+def smoothed_bias(b_f, s_f, b_b, s_b) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse-variance fusion of two bias estimates (N, 3) with deviations (N, 3):
+    (smoothed bias, its deviation)."""
     w_f = 1.0 / np.maximum(s_f, 1e-12) ** 2
     w_b = 1.0 / np.maximum(s_b, 1e-12) ** 2
-    return (w_f * b_f + w_b * b_b) / (w_f + w_b)
+    return (w_f * b_f + w_b * b_b) / (w_f + w_b), 1.0 / np.sqrt(w_f + w_b)
 
 
 def heading_time_constant(sigma, params) -> np.ndarray:
@@ -94,8 +95,7 @@ def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     """Acausal estimate over arrays; returns (q, bias, bias_sigma, flags, final state)."""
     q_1, b_f, s_f, _, _ = run_online(t, gyr, acc, mag, params, mode, q0)
     _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
-    bias = smoothed_bias(b_f, s_f, b_b, s_b)
-    sigma = 1.0 / np.sqrt(1.0 / np.maximum(s_f, 1e-12) ** 2 + 1.0 / np.maximum(s_b, 1e-12) ** 2)
+    bias, sigma = smoothed_bias(b_f, s_f, b_b, s_b)
     given = np.column_stack((bias, heading_time_constant(sigma, params)))
     field = reference_field(q_1, mag, params.mag_min_norm) if mode == "marg" else None
     q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, given, field)

@@ -24,7 +24,10 @@ class FusionParams:
         acc_min_norm: m/s^2, readings below are "gravity-free" (zero, free fall, a
             linear-acceleration sensor) and skipped.
         acc_max_dev: m/s^2, readings whose norm differs from ``gravity`` by more are
-            rejected (shocks, taps); the last accepted reading is held instead.
+            rejected (shocks, taps); the last accepted reading is held instead. Off by
+            default: the low-pass in the almost-inertial frame already averages linear
+            accelerations, while a gate that holds for long biases the inclination (on
+            BROAD a 10 m/s^2 gate costs degrees in the fast-translation trials).
         gravity: m/s^2, nominal gravity for ``acc_max_dev``.
         acc_hold_time: s, how long the last accepted reading (in the almost-inertial
             frame) keeps feeding the low-pass when readings are missing.
@@ -126,10 +129,11 @@ class FusionParams:
                 continue
             if not (value == value and value >= 0.0):
                 raise ValueError(f"FusionParams.{name} must be a number >= 0, got {value!r}")
-        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time", "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt",
-                     "bias_forgetting_time"):
+        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time",
+                     "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt", "bias_forgetting_time"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FusionParams.{name} must be > 0")
 
     def to_dict(self) -> dict:
+        """The parameters as a plain (JSON-safe) dict."""
         return asdict(self)

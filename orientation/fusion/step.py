@@ -77,7 +77,8 @@ else:
     def _jitable(function):
         return function
 
-__all__ = ["STATE_FIELDS", "COEF_FIELDS", "step", "output", "refresh", "init_state", "run"]
+__all__ = ["STATE_FIELDS", "COEF_FIELDS", "COUNTER_FIELDS", "step", "output", "refresh",
+           "init_state", "set_reference_field", "counts", "run"]
 
 def _lowpass(prefix, channels):
     """State names of 2nd-order low-passes in direct form I: per channel the last two
@@ -131,6 +132,7 @@ COEF_FIELDS = (
 )
 
 _S = {name: k for k, name in enumerate(STATE_FIELDS)}
+COUNTER_FIELDS = tuple(name for name in STATE_FIELDS if name.startswith("n_"))
 _C = {name: k for k, name in enumerate(COEF_FIELDS)}
 N_STATE = len(STATE_FIELDS)
 N_COEF = len(COEF_FIELDS)
@@ -176,6 +178,11 @@ C_BIAS_R_MAG = _C["bias_r_mag"]
 # Relative change of the sample interval after which the coefficients are recomputed.
 DT_TOLERANCE = 0.01
 TWO_PI = 2.0 * math.pi
+
+
+def counts(s) -> dict:
+    """The counters of state s: {"samples": n, "acc_missing": n, ...} (ints)."""
+    return {name[2:]: int(s[_S[name]]) for name in COUNTER_FIELDS}
 
 
 # --- scalar helpers -----------------------------------------------------------------
