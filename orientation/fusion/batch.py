@@ -7,12 +7,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import step as _step
-from .coefficients import coefficients
-from .kernel import run_batch
+from .kernel import run_online
 from .modes import FRAMES, mode_flags, resolved_mode
+from .offline import run_offline
 from .params import FusionParams
 
-__all__ = ["FusionResult", "fuse", "run_online"]
+__all__ = ["FusionResult", "fuse"]
 
 
 @dataclass(frozen=True)
@@ -44,26 +44,6 @@ def _has_rows(a) -> bool:
     return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
 
 
-def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, given=None,
-               field=None):
-    """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
-
-    given (N, 4): per row, the gyro bias (rad/s) to use instead of estimating it, and the
-    heading time constant tau_mag (s); field: (norm uT, dip rad) of the undisturbed field,
-    known from the start (both for the offline passes).
-    Returns (q, bias, bias_sigma, flags, final state array)."""
-    c = np.array(coefficients(params, mode))
-    if given is not None:
-        c[_step.C_BIAS_EXTERNAL] = 1.0
-    s = np.zeros(_step.N_STATE)
-    w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
-    _step.init_state(s, c, w, x, y, z)
-    if field is not None:
-        _step.set_reference_field(s, *field)
-    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, given)
-    return q, bias, sigma, flags, s
-
-
 def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline: bool = False,
          q0=None) -> FusionResult:
     """Estimate the orientation of every sample of ``batch`` (a SampleBatch).
@@ -82,8 +62,6 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
     acc = _rows(batch.acc, n)
     mag = _rows(batch.mag, n)
     if offline:
-        from .offline import run_offline
-
         q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode, q0)
     else:
         q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)

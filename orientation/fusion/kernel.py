@@ -6,8 +6,9 @@ import numpy as np
 
 from .. import _jit
 from . import step as _step
+from .coefficients import coefficients
 
-__all__ = ["run_batch", "COMPILED"]
+__all__ = ["run_batch", "run_online", "COMPILED"]
 
 _run_compiled = _jit.njit(_step.run)
 COMPILED = _run_compiled is not None
@@ -51,3 +52,23 @@ def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, given=None):
     runner = _run_compiled if COMPILED else _run_python
     runner(s, c, t, gyr, acc, mag, given, q, bias, sigma, flags)
     return q, bias, sigma, flags
+
+
+def run_online(t, gyr, acc, mag, params, mode: str, q0=None, given=None,
+               field=None):
+    """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
+
+    given (N, 4): per row, the gyro bias (rad/s) to use instead of estimating it, and the
+    heading time constant tau_mag (s); field: (norm uT, dip rad) of the undisturbed field,
+    known from the start (both for the offline passes).
+    Returns (q, bias, bias_sigma, flags, final state array)."""
+    c = np.array(coefficients(params, mode))
+    if given is not None:
+        c[_step.C_BIAS_EXTERNAL] = 1.0
+    s = np.zeros(_step.N_STATE)
+    w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
+    _step.init_state(s, c, w, x, y, z)
+    if field is not None:
+        _step.set_reference_field(s, *field)
+    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, given)
+    return q, bias, sigma, flags, s

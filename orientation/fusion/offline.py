@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import quaternion as quat
-from .batch import run_online
+from .kernel import run_online
 
 __all__ = ["run_offline", "smoothed_bias", "heading_time_constant", "reference_field", "combine"]
 

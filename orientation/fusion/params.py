@@ -32,9 +32,10 @@ class FusionParams:
         acc_hold_time: s, how long the last accepted reading (in the almost-inertial
             frame) keeps feeding the low-pass when readings are missing.
     Heading (magnetometer):
-        tau_mag: s, time constant of the heading correction.
+        tau_mag: s, steady-state time constant of the heading correction (a scalar Kalman
+            filter: faster while starting and after rejected readings).
         mag_soft_max_deg: deg, a rejected (disturbed) reading still pulls the heading with
-            the gain times Tukey's biweight (1 - (eps / mag_soft_max)^2)^2, eps the size of
+            its weight times Tukey's biweight (1 - (eps / mag_soft_max)^2)^2, eps the size of
             the disturbance (relative norm change and dip change, as an angle); beyond it,
             or with 0, the reading is not used.
         mag_min_norm: uT, readings below are skipped (zero vectors).

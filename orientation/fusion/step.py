@@ -28,15 +28,18 @@ scalar first)
   first reading); then the low-passes are settled on it and bias estimation in motion starts.
 * z(delta) = exp(delta e_z / 2): heading correction E6 -> ENU, a rotation about the
   vertical. With the field in E6, m6 = q_a q_g m (q_a q_g)*, the heading that turns its
-  horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x); delta follows it
-  with a first-order gain k = 1 - exp(-dt_mag / tau_mag) (a running mean while starting):
-      e = wrap(delta_m - delta),   delta <- delta + k e,
-  i.e. z(delta) <- exp(k e e_z / 2) * z(delta).
+  horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x). delta has a scalar
+  Kalman filter with relative variance p (1/s): p <- p + dt / tau_mag^2 per step, and a
+  reading standing for w seconds (the time since the previous one) updates
+      k = p w / (1 + p w),  e = wrap(delta_m - delta),  delta <- delta + k e,  p <- (1 - k) p,
+  i.e. z(delta) <- exp(k e e_z / 2) * z(delta). In steady state k = w / tau_mag, a
+  first-order filter of time constant tau_mag; from an unknown heading the gains run
+  1, 1/2, 1/3, ... (the mean), and after rejected readings p has grown, so it recovers faster.
 * Magnetic disturbances: the field norm |m| and dip atan2(-m6_z, |m6_xy|), low-passed
   (mag_current_tau), are compared with a reference (adapting with mag_ref_tau while
   undisturbed). Outside mag_norm_th / mag_dip_th the reading is disturbed: for at most
   mag_max_rejection_time (paid back mag_rejection_factor times faster while undisturbed)
-  its gain is multiplied by Tukey's biweight (1 - (eps / mag_soft_max)^2)^2 of the
+  its weight w is multiplied by Tukey's biweight (1 - (eps / mag_soft_max)^2)^2 of the
   disturbance size eps^2 = (dnorm / norm_ref)^2 + ddip^2 (0 beyond mag_soft_max). A new
   field whose norm and dip stay constant while the sensor turns becomes the reference
   after mag_new_time (mag_new_first_time while the first reference is provisional).
@@ -98,7 +101,7 @@ STATE_FIELDS = (
     "acc_mean_x", "acc_mean_y", "acc_mean_z",  # start-up: time-weighted mean of acc_i
     "acc_time",                              # s since the first accepted reading
     "rest_time", "rest",
-    "mag_age", "mag_n", "mag_corrections", "heading_age",
+    "mag_age", "mag_n", "heading_var", "heading_age",
     "hlp_20", "hlp_21", "hlp_22", "hlp_b",   # first-order low-pass (gain of the heading
                                              # filter) of row z of R6 and of (R6 b)_z
     "norm_lp", "dip_lp", "ref_norm", "ref_dip", "ref_state",
@@ -143,7 +146,7 @@ ACC_MEAN = _S["acc_mean_x"]; ACC_TIME = _S["acc_time"]
 ACC_I = _S["acc_i_x"]; ACC_AGE = _S["acc_age"]; ALP = _S["alp_x_x1"]; RLP = _S["rlp_00_x1"]
 RBLP = _S["rblp_x_x1"]; ACC_RAW = _S["acc_raw_x"]; RG = _S["rg_x_x1"]; RA = _S["ra_x_x1"]
 REST_TIME = _S["rest_time"]; REST = _S["rest"]
-MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; MAG_CORR = _S["mag_corrections"]
+MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; HEADING_VAR = _S["heading_var"]
 HEADING_AGE = _S["heading_age"]; HLP = _S["hlp_20"]
 NORM_LP = _S["norm_lp"]; DIP_LP = _S["dip_lp"]; REF_NORM = _S["ref_norm"]; REF_DIP = _S["ref_dip"]
 REF_STATE = _S["ref_state"]; UNDIST_T = _S["undisturbed_time"]; REJECT_T = _S["reject_time"]
@@ -175,6 +178,8 @@ C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
 C_BIAS_Q = _C["bias_q"]; C_BIAS_R_MOTION = _C["bias_r_motion"]; C_BIAS_R_REST = _C["bias_r_rest"]
 C_BIAS_R_MAG = _C["bias_r_mag"]
 
+# Relative heading variance (1/s) standing for "unknown": the next reading sets the heading.
+HEADING_VAR_UNKNOWN = 1.0e12
 # Relative change of the sample interval after which the coefficients are recomputed.
 DT_TOLERANCE = 0.01
 TWO_PI = 2.0 * math.pi
@@ -295,6 +300,7 @@ def init_state(s, c, w, x, y, z):
         s[k] = 0.0
     store_unit_q(s, QG, w, x, y, z)
     s[QA] = 1.0
+    s[HEADING_VAR] = HEADING_VAR_UNKNOWN
     v = c[C_BIAS_SIGMA_INIT] * c[C_BIAS_SIGMA_INIT]
     s[P] = v
     s[P + 3] = v
@@ -448,7 +454,7 @@ def start_inclination(s, c, dt):
         for k in range(3):
             butterworth_settle(s, ALP + 4 * k, s[ACC_MEAN + k])
         settle_bias_filters(s, c)
-        s[MAG_CORR] = min(s[MAG_CORR], 1.0)
+        s[HEADING_VAR] = HEADING_VAR_UNKNOWN
 
 
 @_jitable
@@ -676,7 +682,7 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     target = 0.5 * math.pi - math.atan2(ey, ex)
     if s[MAG_DIST] > 0.0 and s[REJECT_T] < c[C_MAG_MAX_REJ]:
         # Rejected: a mildly disturbed field still carries heading information, so it keeps
-        # a pull with Tukey's biweight of the disturbance size, k (1 - (eps / eps_max)^2)^2
+        # a weight reduced by Tukey's biweight of the disturbance size, (1 - (eps/eps_max)^2)^2
         # for eps < eps_max (else none), eps^2 = (dnorm / ref_norm)^2 + ddip^2 (rad), the
         # low-passed norm and dip against the reference.
         s[REJECT_T] += dtm
@@ -686,26 +692,20 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
             dd = s[DIP_LP] - s[REF_DIP]
             u = (dn * dn + dd * dd) / (c[C_MAG_SOFT] * c[C_MAG_SOFT])
             if u < 1.0:
-                k = (1.0 - math.exp(-dtm / c[C_TAU_MAG])) * (1.0 - u) * (1.0 - u)
-                s[DELTA] = wrap(s[DELTA] + k * wrap(target - s[DELTA]))
+                update_heading(s, target, dtm * (1.0 - u) * (1.0 - u))
         return
     s[HEADING_AGE] = 0.0
     r20, r21, r22 = r6_row_z(s)
     if s[SEEN_MAG] == 0.0:
         s[SEEN_MAG] = 1.0
         s[DELTA] = wrap(target)
-        s[MAG_CORR] = 1.0
         s[HLP] = r20
         s[HLP + 1] = r21
         s[HLP + 2] = r22
         s[HLP + 3] = r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2]
         return
-    # gain for the time since the last reading, at least a running mean while starting
-    k_tau = 1.0 - math.exp(-dtm / c[C_TAU_MAG])
-    k = max(k_tau, 1.0 / (s[MAG_CORR] + 1.0))
-    s[MAG_CORR] += 1.0
-    e = wrap(target - s[DELTA])
-    s[DELTA] = wrap(s[DELTA] + k * e)
+    steady = s[HEADING_VAR] * c[C_TAU_MAG] < 2.0  # near p_ss = 1 / tau_mag
+    k, e = update_heading(s, target, dtm)
     # Vertical bias through the heading correction, as for the inclination: the E6 frame
     # turns by (R6 db)_z, which the heading filter (first-order, gain k) undoes at the
     # rate k e / dtm; row z of R6 and (R6 b)_z pass through the same first-order filter.
@@ -714,11 +714,30 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     s[HLP + 2] += k * (r22 - s[HLP + 2])
     s[HLP + 3] += k * (r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2] - s[HLP + 3])
     if (c[C_BIAS_MAG_SIGMA] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0 and s[REST] == 0.0
-            and k == k_tau and dtm > 0.0):
+            and steady and dtm > 0.0):
         c0, c1, c2 = s[HLP], s[HLP + 1], s[HLP + 2]
         innovation = -k * e / dtm + s[HLP + 3] - (c0 * s[B] + c1 * s[B + 1] + c2 * s[B + 2])
         kalman_update1(s, c0, c1, c2, innovation, c[C_BIAS_R_MAG] / dtm)
         clip_bias(s, c)
+
+
+@_jitable
+def update_heading(s, target, weight):
+    """Scalar Kalman update of delta with the reading's heading target (rad).
+
+    The heading's relative variance p (1/s) grows by dt / tau_mag^2 per second (see
+    ``step``); a reading has relative noise 1 / weight, weight = the time it stands for
+    (s, reduced for disturbed readings), so k = p w / (1 + p w), delta <- delta + k e,
+    p <- (1 - k) p. In steady state k = dt / tau_mag (the first-order filter of time
+    constant tau_mag); from an unknown heading the gains run 1, 1/2, 1/3, ... (the mean),
+    and after a rejected stretch p has grown, so the heading recovers faster.
+    Returns (k, e)."""
+    pw = s[HEADING_VAR] * weight
+    k = pw / (1.0 + pw)
+    e = wrap(target - s[DELTA])
+    s[DELTA] = wrap(s[DELTA] + k * e)
+    s[HEADING_VAR] -= k * s[HEADING_VAR]
+    return k, e
 
 
 @_jitable
@@ -785,6 +804,7 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         clip_bias(s, c)
 
     if c[C_USE_MAG] > 0.0:
+        s[HEADING_VAR] = min(s[HEADING_VAR] + dt / (c[C_TAU_MAG] * c[C_TAU_MAG]), HEADING_VAR_UNKNOWN)
         correct_heading(s, c, mx, my, mz, gx, gy, gz)
         s[MAG_AGE] += dt
         s[HEADING_AGE] += dt
