@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import quaternion as quat
 from . import step as _step
 from .kernel import run_online
 from .modes import FRAMES, mode_flags, resolved_mode
@@ -49,10 +50,13 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
     """Estimate the orientation of every sample of ``batch`` (a SampleBatch).
 
     dt comes from differences of batch.t (row 0 initialises). mode "auto" uses the sensors
-    the batch has. offline=True uses past and future samples (see offline.py).
+    the batch has. offline=True uses past and future samples (see offline.py). q0: initial
+    orientation (w, x, y, z), as for FusionFilter.
     Gives the same numbers as FusionFilter stepped over the same samples (online)."""
     params = FusionParams() if params is None else params
     mode_flags(mode)
+    if q0 is not None:
+        q0 = quat.normalize(q0)  # ValueError for a zero or non-finite quaternion
     if mode == "auto":
         has_acc = _has_rows(batch.acc)
         mode = resolved_mode("auto", has_acc, has_acc and _has_rows(batch.mag))
