@@ -418,3 +418,14 @@ def test_start_in_a_disturbed_field_recovers_after_the_new_field_is_accepted():
     after = heading[t > accepted + 1]
     assert np.all(np.diff(after) < 1e-6)  # then it converges with tau_mag
     assert after[-1] < 0.1 * after[0]
+
+
+def test_params_are_validated_and_json_safe():
+    with pytest.raises(ValueError):
+        FusionParams(tau_acc=0.0)
+    with pytest.raises(ValueError):
+        FusionParams(mag_norm_th=-0.1)
+    with pytest.raises(ValueError):
+        FusionParams(tau_mag=float("nan"))
+    d = FusionParams().to_dict()
+    assert FusionParams(**json.loads(json.dumps(d, allow_nan=False))) == FusionParams()
