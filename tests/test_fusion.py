@@ -136,8 +136,9 @@ def test_static_zero_rate_corrects_a_wrong_state():
     samples = list(batch.samples())
     f.step(samples[0], 0.0)
     d = f.state().to_dict()
-    wrong = quat.multiply(quat.from_euler_zyx([1.2, 0.4, -0.5]), [d["filter"][k] for k in ("qg_w", "qg_x", "qg_y", "qg_z")])
-    for k, v in zip(("qg_w", "qg_x", "qg_y", "qg_z"), wrong):
+    names = ("qg_w", "qg_x", "qg_y", "qg_z")
+    wrong = quat.multiply(quat.from_euler_zyx([1.2, 0.4, -0.5]), [d["filter"][k] for k in names])
+    for k, v in zip(names, wrong):
         d["filter"][k] = float(v)
     f.restore(FusionState.from_dict(d))
     assert deg(quat.angle_between(f.q, truth)) > 40

@@ -83,6 +83,7 @@ else:
 __all__ = ["STATE_FIELDS", "COEF_FIELDS", "COUNTER_FIELDS", "step", "output", "refresh",
            "init_state", "set_reference_field", "counts", "run"]
 
+
 def _lowpass(prefix, channels):
     """State names of 2nd-order low-passes in direct form I: per channel the last two
     inputs and outputs."""
@@ -121,7 +122,8 @@ COEF_FIELDS = (
     # tuning parameters in internal units (rad, rad/s, s, m/s^2, uT)
     "use_acc", "use_mag",
     "tau_acc", "acc_min_norm", "acc_max_dev", "gravity", "acc_hold_time",
-    "tau_mag", "mag_soft_max", "mag_min_norm", "mag_current_tau", "mag_ref_tau", "mag_norm_th", "mag_dip_th",
+    "tau_mag", "mag_soft_max", "mag_min_norm", "mag_current_tau", "mag_ref_tau",
+    "mag_norm_th", "mag_dip_th",
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
