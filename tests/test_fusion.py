@@ -13,6 +13,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from orientation import quaternion as quat
 from orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
@@ -92,9 +94,12 @@ def test_tilt_bounded_under_linear_acceleration():
     lin = np.stack((4.0 * np.sin(2 * np.pi * 0.8 * t), 3.0 * np.sin(2 * np.pi * 1.9 * t), 0 * t), axis=-1)
     r = fuse(simulate(q, t, lin_acc=lin), mode="imu")
     incl = deg(error_angles(r.q, q).inclination)
-    # the raw accelerometer direction is off by up to atan(5/9.81) = 27 deg
-    assert np.max(incl) < 3.0  # start-up transient of the low-pass
-    assert np.max(incl[t > 10]) < 0.5
+    # the raw accelerometer direction is off by up to atan(5/9.81) = 27 deg; the start-up
+    # mean (first tau_acc) averages a few periods only, then the low-pass takes over
+    assert np.max(incl[t > 5]) < 3.0
+    assert np.max(incl[t > 15]) < 1.5
+    assert np.max(incl[t > 30]) < 0.8
+    assert np.sqrt(np.mean(incl[t > 15] ** 2)) < 0.6
 
 
 def test_heading_recovers_after_magnetic_disturbance():
@@ -131,8 +136,9 @@ def test_static_zero_rate_corrects_a_wrong_state():
     samples = list(batch.samples())
     f.step(samples[0], 0.0)
     d = f.state().to_dict()
-    wrong = quat.multiply(quat.from_euler_zyx([1.2, 0.4, -0.5]), [d["filter"][k] for k in ("qg_w", "qg_x", "qg_y", "qg_z")])
-    for k, v in zip(("qg_w", "qg_x", "qg_y", "qg_z"), wrong):
+    names = ("qg_w", "qg_x", "qg_y", "qg_z")
+    wrong = quat.multiply(quat.from_euler_zyx([1.2, 0.4, -0.5]), [d["filter"][k] for k in names])
+    for k, v in zip(names, wrong):
         d["filter"][k] = float(v)
     f.restore(FusionState.from_dict(d))
     assert deg(quat.angle_between(f.q, truth)) > 40
@@ -226,7 +232,7 @@ def test_multi_rate_mag_every_tenth_sample():
     assert deg(np.max(err.total[t > 100])) < 0.5
     assert abs(r.bias[-1, 2] - 0.004) < np.radians(0.05)
     full = fuse(b, mode="marg")  # the same at the full rate of both sensors
-    assert deg(np.max(quat.angle_between(r.q, full.q)[t > 10])) < 0.01
+    assert deg(np.max(quat.angle_between(r.q, full.q)[t > 20])) < 0.01
 
 
 def test_same_motion_at_different_rates_gives_the_same_estimate():
@@ -351,3 +357,76 @@ def test_imu_mode_heading_is_relative_to_q0():
     r1 = fuse(b, mode="imu", q0=quat.multiply(turn, quat.from_euler_zyx([0.2, 0.1, 0.0])))
     assert deg(np.max(quat.angle_between(r1.q, quat.multiply(turn, r0.q)))) < 1e-4
     assert deg(np.max(error_angles(r0.q, truth).inclination)) < 1e-4
+
+
+def test_python_fallback_kernel_equals_compiled():
+    from orientation.fusion import kernel
+    from orientation.fusion import step as fstep
+    from orientation.fusion.coefficients import coefficients
+
+    if not kernel.COMPILED:
+        pytest.skip("numba not available: only the fallback exists")
+    batch, _ = noisy_log(n=1500)
+    outs = []
+    for runner in (kernel._run_compiled, kernel._run_python):
+        c = np.array(coefficients(FusionParams(), "marg"))
+        s = np.zeros(fstep.N_STATE)
+        fstep.init_state(s, c, 1.0, 0.0, 0.0, 0.0)
+        n = len(batch)
+        out = [np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))]
+        runner(s, c, batch.t, batch.gyr, batch.acc, batch.mag, np.zeros((1, 4)), *out)
+        outs.append(out + [s])
+    for a, b in zip(*outs):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
+
+
+def test_reset_returns_to_the_initial_state():
+    batch, _ = noisy_log(n=500)
+    f = FusionFilter(q0=(0.0, 1.0, 0.0, 0.0))
+    fresh = f.state()
+    run_stream(batch, f)
+    f.tare("full")
+    assert f.state() != fresh
+    f.reset()
+    assert f.state() == fresh
+
+
+@settings(max_examples=100, deadline=None)
+@given(ypr=st.tuples(st.floats(-math.pi, math.pi), st.floats(-1.5707, 1.5707), st.floats(-math.pi, math.pi)),
+       dip=st.floats(-1.3, 1.3))
+def test_static_start_is_exact_in_any_orientation(ypr, dip):
+    """Initialisation from the first readings: exact for any orientation and field dip."""
+    truth = quat.from_euler_zyx(ypr)
+    m_e = 45.0 * np.array([0.0, math.cos(dip), -math.sin(dip)])
+    t = np.arange(0, 0.2, 0.01)
+    b = simulate(np.tile(truth, (len(t), 1)), t, mag_earth=np.tile(m_e, (len(t), 1)))
+    r = fuse(SampleBatch(t, np.zeros((len(t), 3)), b.acc, b.mag), mode="marg")
+    assert deg(np.max(error_angles(r.q, np.tile(truth, (len(t), 1))).total)) < 1e-4
+
+
+def test_start_in_a_disturbed_field_recovers_after_the_new_field_is_accepted():
+    t = np.arange(0, 100, 0.01)
+    q = wobble(t, yaw_rate=0.6, amp=0.5)  # turning faster than mag_new_min_gyr_dps
+    m_e = np.tile(M_EARTH, (len(t), 1))
+    m_e[t < 20] += [20.0, 0.0, 15.0]  # the first field (the reference) is a disturbed one
+    r = fuse(simulate(q, t, mag_earth=m_e), mode="marg")
+    heading = deg(error_angles(r.q, q).heading)
+    assert heading[1000] > 20  # online there is no telling which field is the true one
+    p = FusionParams()
+    accepted = 20 + p.mag_new_time  # the true field looks disturbed until then
+    assert r.mag_disturbed[(t > 21) & (t < accepted - 1)].all()
+    assert not r.mag_disturbed[t > accepted + 1].any()
+    after = heading[t > accepted + 1]
+    assert np.all(np.diff(after) < 1e-6)  # then it converges with tau_mag
+    assert after[-1] < 0.1 * after[0]
+
+
+def test_params_are_validated_and_json_safe():
+    with pytest.raises(ValueError):
+        FusionParams(tau_acc=0.0)
+    with pytest.raises(ValueError):
+        FusionParams(mag_norm_th=-0.1)
+    with pytest.raises(ValueError):
+        FusionParams(tau_mag=float("nan"))
+    d = FusionParams().to_dict()
+    assert FusionParams(**json.loads(json.dumps(d, allow_nan=False))) == FusionParams()

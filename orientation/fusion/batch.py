@@ -6,13 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import quaternion as quat
 from . import step as _step
-from .coefficients import coefficients
-from .kernel import run_batch
+from .kernel import run_online
 from .modes import FRAMES, mode_flags, resolved_mode
+from .offline import run_offline
 from .params import FusionParams
 
-__all__ = ["FusionResult", "fuse", "run_online"]
+__all__ = ["FusionResult", "fuse"]
 
 
 @dataclass(frozen=True)
@@ -44,30 +45,18 @@ def _has_rows(a) -> bool:
     return a is not None and bool(np.any(np.all(np.isfinite(a), axis=1)))
 
 
-def run_online(t, gyr, acc, mag, params: FusionParams, mode: str, q0=None, bias_in=None):
-    """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
-
-    bias_in (N, 3) rad/s: use this gyro bias instead of estimating it.
-    Returns (q, bias, bias_sigma, flags, final state array)."""
-    c = np.array(coefficients(params, mode))
-    if bias_in is not None:
-        c[_step.C_BIAS_EXTERNAL] = 1.0
-    s = np.zeros(_step.N_STATE)
-    w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
-    _step.init_state(s, c, w, x, y, z)
-    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, bias_in)
-    return q, bias, sigma, flags, s
-
-
 def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline: bool = False,
          q0=None) -> FusionResult:
     """Estimate the orientation of every sample of ``batch`` (a SampleBatch).
 
     dt comes from differences of batch.t (row 0 initialises). mode "auto" uses the sensors
-    the batch has. offline=True uses past and future samples (see offline.py).
+    the batch has. offline=True uses past and future samples (see offline.py). q0: initial
+    orientation (w, x, y, z), as for FusionFilter.
     Gives the same numbers as FusionFilter stepped over the same samples (online)."""
     params = FusionParams() if params is None else params
     mode_flags(mode)
+    if q0 is not None:
+        q0 = quat.normalize(q0)  # ValueError for a zero or non-finite quaternion
     if mode == "auto":
         has_acc = _has_rows(batch.acc)
         mode = resolved_mode("auto", has_acc, has_acc and _has_rows(batch.mag))
@@ -77,12 +66,8 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
     acc = _rows(batch.acc, n)
     mag = _rows(batch.mag, n)
     if offline:
-        from .offline import run_offline
-
         q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode, q0)
     else:
         q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)
-    counts = {name[2:]: int(s[_step.STATE_FIELDS.index(name)])
-              for name in _step.STATE_FIELDS if name.startswith("n_")}
     return FusionResult(q, bias, sigma, flags[:, 0] > 0, flags[:, 1] > 0, flags[:, 2] > 0,
-                        mode, FRAMES[mode], counts)
+                        mode, FRAMES[mode], _step.counts(s))

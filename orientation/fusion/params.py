@@ -24,12 +24,20 @@ class FusionParams:
         acc_min_norm: m/s^2, readings below are "gravity-free" (zero, free fall, a
             linear-acceleration sensor) and skipped.
         acc_max_dev: m/s^2, readings whose norm differs from ``gravity`` by more are
-            rejected (shocks, taps); the last accepted reading is held instead.
+            rejected (shocks, taps); the last accepted reading is held instead. Off by
+            default: the low-pass in the almost-inertial frame already averages linear
+            accelerations, while a gate that holds for long biases the inclination (on
+            BROAD a 10 m/s^2 gate costs degrees in the fast-translation trials).
         gravity: m/s^2, nominal gravity for ``acc_max_dev``.
         acc_hold_time: s, how long the last accepted reading (in the almost-inertial
             frame) keeps feeding the low-pass when readings are missing.
     Heading (magnetometer):
-        tau_mag: s, time constant of the heading correction.
+        tau_mag: s, steady-state time constant of the heading correction (a scalar Kalman
+            filter: faster while starting and after rejected readings).
+        mag_soft_max_deg: deg, a rejected (disturbed) reading still pulls the heading with
+            its weight times Tukey's biweight (1 - (eps / mag_soft_max)^2)^2, eps the size of
+            the disturbance (relative norm change and dip change, as an angle); beyond it,
+            or with 0, the reading is not used.
         mag_min_norm: uT, readings below are skipped (zero vectors).
         mag_current_tau: s, low-pass of the field norm and dip used by the detector.
         mag_ref_tau: s, adaptation time of the reference norm and dip.
@@ -58,9 +66,6 @@ class FusionParams:
         bias_sigma_mag_dps: deg/s, noise of the vertical bias seen through the heading
             correction, for a correlation time of ``tau_mag`` (0: the magnetometer does
             not inform the bias).
-        gyro_scale_sigma: relative scale-factor uncertainty of the gyro (1 = 100 %); it adds
-            (gyro_scale_sigma |w|)^2 to the variances of the motion bias measurements, so
-            fast rotations inform the bias less.
         bias_clip_dps: deg/s, the estimate is clipped to +-this per axis.
         bias_motion: estimate the bias during motion (else only at rest).
     Rest detection:
@@ -69,8 +74,10 @@ class FusionParams:
         rest_th_gyr_dps: deg/s, bound on the rate and its deviation from its low-pass.
         rest_th_acc: m/s^2, bound on the accelerometer's deviation from its low-pass.
     Offline (fuse(..., offline=True)):
-        tau_mag_offline: s, heading time constant of the final forward and backward passes,
-            which run with the smoothed (known) bias, so the gyro can bridge longer.
+        tau_mag_offline: s, longest heading time constant of the final forward and backward
+            passes, which run with the smoothed (known) bias, so the gyro can bridge longer.
+        offline_heading_budget_deg: deg, those passes use the heading time constant
+            budget / sigma_b (sigma_b the smoothed bias deviation), in [tau_mag, tau_mag_offline].
         offline_heading_time: s, a pass that has gone this long without a heading
             correction counts its heading twice as uncertain when the passes are merged.
     Timing:
@@ -84,6 +91,7 @@ class FusionParams:
     acc_hold_time: float = 1.0
 
     tau_mag: float = 20.0
+    mag_soft_max_deg: float = 20.0
     mag_min_norm: float = 1.0
     mag_current_tau: float = 0.05
     mag_ref_tau: float = 20.0
@@ -99,10 +107,9 @@ class FusionParams:
     bias_sigma_init_dps: float = 0.5
     bias_forgetting_time: float = 100.0
     bias_sigma_drift_dps: float = 0.1
-    bias_sigma_motion_dps: float = 0.1
+    bias_sigma_motion_dps: float = 0.05
     bias_sigma_rest_dps: float = 0.03
     bias_sigma_mag_dps: float = 0.5
-    gyro_scale_sigma: float = 0.0
     bias_clip_dps: float = 2.0
     bias_motion: bool = True
 
@@ -112,7 +119,8 @@ class FusionParams:
     rest_th_acc: float = 0.5
 
     tau_mag_offline: float = 45.0
-    offline_heading_time: float = 2.0
+    offline_heading_budget_deg: float = 2.0
+    offline_heading_time: float = 20.0
 
     max_dt: float = 0.5
 
@@ -122,10 +130,11 @@ class FusionParams:
                 continue
             if not (value == value and value >= 0.0):
                 raise ValueError(f"FusionParams.{name} must be a number >= 0, got {value!r}")
-        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time", "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt",
-                     "bias_forgetting_time"):
+        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time",
+                     "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt", "bias_forgetting_time"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FusionParams.{name} must be > 0")
 
     def to_dict(self) -> dict:
+        """The parameters as a plain (JSON-safe) dict."""
         return asdict(self)

@@ -23,24 +23,49 @@ scalar first)
   takes the filtered direction n = q_a a_lp q_a* / |.| onto e_z is applied through the
   exponential map:
       r = atan2(|n_xy|, n_z) (n_y, -n_x, 0) / |n_xy|,    q_a <- exp(r / 2) * q_a.
+  Start-up: for the first tau_acc seconds a_lp is the time-weighted mean of a_I so far
+  (its error shrinks with the window instead of decaying from one possibly accelerated
+  first reading); then the low-passes are settled on it and bias estimation in motion starts.
 * z(delta) = exp(delta e_z / 2): heading correction E6 -> ENU, a rotation about the
   vertical. With the field in E6, m6 = q_a q_g m (q_a q_g)*, the heading that turns its
-  horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x); delta follows it
-  with a first-order gain k = 1 - exp(-dt_mag / tau_mag) (faster while starting):
-      delta <- delta + k wrap(delta_m - delta),
-  i.e. z(delta) <- exp(k e e_z / 2) * z(delta), skipped while the field is disturbed.
+  horizontal part to north (+y) is delta_m = pi/2 - atan2(m6_y, m6_x). delta has a scalar
+  Kalman filter with relative variance p (1/s): p <- p + dt / tau_mag^2 per step, and a
+  reading standing for w seconds (the time since the previous one) updates
+      k = p w / (1 + p w),  e = wrap(delta_m - delta),  delta <- delta + k e,  p <- (1 - k) p,
+  i.e. z(delta) <- exp(k e e_z / 2) * z(delta). In steady state k = w / tau_mag, a
+  first-order filter of time constant tau_mag; from an unknown heading the gains run
+  1, 1/2, 1/3, ... (the mean), and after rejected readings p has grown, so it recovers faster.
+* Magnetic disturbances: the field norm |m| and dip atan2(-m6_z, |m6_xy|), low-passed
+  (mag_current_tau), are compared with a reference (adapting with mag_ref_tau while
+  undisturbed). Outside mag_norm_th / mag_dip_th the reading is disturbed: for at most
+  mag_max_rejection_time (paid back mag_rejection_factor times faster while undisturbed)
+  its weight w is multiplied by Tukey's biweight (1 - (eps / mag_soft_max)^2)^2 of the
+  disturbance size eps^2 = (dnorm / norm_ref)^2 + ddip^2 (0 beyond mag_soft_max). A new
+  field whose norm and dip stay constant while the sensor turns becomes the reference
+  after mag_new_time (mag_new_first_time while the first reference is provisional).
 
 Gyro bias b (sensor frame, rad/s) has a Kalman filter with covariance P (3x3):
-  predict    P <- P + (sigma_drift^2 / T_forget) dt I
+  predict    P <- P + (sigma_drift^2 / T_forget) dt I   (variances capped at sigma_init^2)
   at rest    y = LP(w), C = I, R = sigma_rest^2 T_rest / dt
   in motion  a bias error db = b_true - b makes the estimate rotate by R6 db in E6
              (R6 = matrix of q_a q_g), which the inclination correction undoes at the
              rate w_c = r / dt (horizontal part). Passing R6 and R6 b through the same
              low-pass as the accelerometer (so that their lag matches w_c's),
                  y = -w_c + LP(R6 b)_xy,   C = LP(R6)_xy,   R = sigma_motion^2 tau_acc / dt
+  heading    likewise the vertical part, undone by the heading correction at the rate
+             k e / dt_mag, with row z of R6 and (R6 b)_z through the heading filter's
+             first-order low-pass (gain k):
+                 y = -k e / dt_mag + LP1(R6 b)_z,  C = LP1(R6)_z,  R = sigma_mag^2 tau_mag / dt_mag
   update     S = C P C' + R,  K = P C' S^-1,  b <- b + K (y - C b),  P <- P - K C P,
   then b is clipped to +-bias_clip. Measurement noises are noise levels over a
   correlation time, so the information gained per second does not depend on the rate.
+Rest: for rest_min_time, |w|, |w - LP(w)| < rest_th_gyr and |a - LP(a)| < rest_th_acc
+(2nd-order Butterworth low-passes, rest_tau).
+
+Bad input never enters the state: a non-finite gyro skips the integration, a missing (NaN)
+accelerometer or magnetometer reading skips its correction (the last accepted
+accelerometer, held in I, keeps feeding the low-pass for acc_hold_time), zero, infinite or
+gravity-free readings and intervals outside [0, max_dt] are skipped; each is counted.
 """
 
 from __future__ import annotations
@@ -55,7 +80,9 @@ else:
     def _jitable(function):
         return function
 
-__all__ = ["STATE_FIELDS", "COEF_FIELDS", "step", "output", "refresh", "init_state", "run"]
+__all__ = ["STATE_FIELDS", "COEF_FIELDS", "COUNTER_FIELDS", "step", "output", "refresh",
+           "init_state", "set_reference_field", "counts", "run"]
+
 
 def _lowpass(prefix, channels):
     """State names of 2nd-order low-passes in direct form I: per channel the last two
@@ -72,8 +99,10 @@ STATE_FIELDS = (
     "acc_i_x", "acc_i_y", "acc_i_z",         # last accepted accelerometer in I, m/s^2
     "acc_age",                               # s since that reading
     "acc_raw_x", "acc_raw_y", "acc_raw_z",   # last accepted accelerometer, sensor frame
+    "acc_mean_x", "acc_mean_y", "acc_mean_z",  # start-up: time-weighted mean of acc_i
+    "acc_time",                              # s since the first accepted reading
     "rest_time", "rest",
-    "mag_age", "mag_n", "mag_corrections", "heading_age",
+    "mag_age", "mag_n", "heading_var", "heading_age",
     "hlp_20", "hlp_21", "hlp_22", "hlp_b",   # first-order low-pass (gain of the heading
                                              # filter) of row z of R6 and of (R6 b)_z
     "norm_lp", "dip_lp", "ref_norm", "ref_dip", "ref_state",
@@ -93,12 +122,12 @@ COEF_FIELDS = (
     # tuning parameters in internal units (rad, rad/s, s, m/s^2, uT)
     "use_acc", "use_mag",
     "tau_acc", "acc_min_norm", "acc_max_dev", "gravity", "acc_hold_time",
-    "tau_mag", "mag_min_norm", "mag_current_tau", "mag_ref_tau", "mag_norm_th", "mag_dip_th",
+    "tau_mag", "mag_soft_max", "mag_min_norm", "mag_current_tau", "mag_ref_tau",
+    "mag_norm_th", "mag_dip_th",
     "mag_min_undisturbed_time", "mag_max_rejection_time", "mag_rejection_factor",
     "mag_new_time", "mag_new_first_time", "mag_new_min_gyr",
     "bias_sigma_init", "bias_forgetting_time", "bias_sigma_drift", "bias_sigma_motion",
-    "bias_sigma_rest", "bias_sigma_mag", "gyro_scale_sigma", "bias_clip", "bias_motion",
-    "bias_external",
+    "bias_sigma_rest", "bias_sigma_mag", "bias_clip", "bias_motion", "bias_external",
     "rest_tau", "rest_min_time", "rest_th_gyr", "rest_th_acc", "max_dt",
     # derived from the above and the interval dt (see ``refresh``)
     "dt",
@@ -108,16 +137,18 @@ COEF_FIELDS = (
 )
 
 _S = {name: k for k, name in enumerate(STATE_FIELDS)}
+COUNTER_FIELDS = tuple(name for name in STATE_FIELDS if name.startswith("n_"))
 _C = {name: k for k, name in enumerate(COEF_FIELDS)}
 N_STATE = len(STATE_FIELDS)
 N_COEF = len(COEF_FIELDS)
 
 # Integer constants (numba freezes module globals at compile time).
 QG = _S["qg_w"]; QA = _S["qa_w"]; DELTA = _S["delta"]; B = _S["b_x"]; P = _S["p_xx"]
+ACC_MEAN = _S["acc_mean_x"]; ACC_TIME = _S["acc_time"]
 ACC_I = _S["acc_i_x"]; ACC_AGE = _S["acc_age"]; ALP = _S["alp_x_x1"]; RLP = _S["rlp_00_x1"]
 RBLP = _S["rblp_x_x1"]; ACC_RAW = _S["acc_raw_x"]; RG = _S["rg_x_x1"]; RA = _S["ra_x_x1"]
 REST_TIME = _S["rest_time"]; REST = _S["rest"]
-MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; MAG_CORR = _S["mag_corrections"]
+MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; HEADING_VAR = _S["heading_var"]
 HEADING_AGE = _S["heading_age"]; HLP = _S["hlp_20"]
 NORM_LP = _S["norm_lp"]; DIP_LP = _S["dip_lp"]; REF_NORM = _S["ref_norm"]; REF_DIP = _S["ref_dip"]
 REF_STATE = _S["ref_state"]; UNDIST_T = _S["undisturbed_time"]; REJECT_T = _S["reject_time"]
@@ -133,6 +164,7 @@ N_MAG_INVALID = _S["n_mag_invalid"]; N_MAG_REJECTED = _S["n_mag_rejected"]
 C_USE_ACC = _C["use_acc"]; C_USE_MAG = _C["use_mag"]; C_TAU_ACC = _C["tau_acc"]
 C_ACC_MIN = _C["acc_min_norm"]; C_ACC_DEV = _C["acc_max_dev"]; C_GRAVITY = _C["gravity"]
 C_ACC_HOLD = _C["acc_hold_time"]; C_TAU_MAG = _C["tau_mag"]; C_MAG_MIN = _C["mag_min_norm"]
+C_MAG_SOFT = _C["mag_soft_max"]
 C_MAG_CUR_TAU = _C["mag_current_tau"]; C_MAG_REF_TAU = _C["mag_ref_tau"]
 C_MAG_NORM_TH = _C["mag_norm_th"]; C_MAG_DIP_TH = _C["mag_dip_th"]
 C_MAG_MIN_UNDIST = _C["mag_min_undisturbed_time"]; C_MAG_MAX_REJ = _C["mag_max_rejection_time"]
@@ -142,16 +174,22 @@ C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]; C_BIAS_FORGET = _C["bias_forgetting_t
 C_BIAS_DRIFT = _C["bias_sigma_drift"]; C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
 C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]; C_BIAS_CLIP = _C["bias_clip"]
 C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]; C_BIAS_EXTERNAL = _C["bias_external"]
-C_GYRO_SCALE_SIGMA = _C["gyro_scale_sigma"]
 C_BIAS_MOTION = _C["bias_motion"]; C_REST_TAU = _C["rest_tau"]; C_REST_MIN_T = _C["rest_min_time"]
 C_REST_TH_GYR = _C["rest_th_gyr"]; C_REST_TH_ACC = _C["rest_th_acc"]; C_MAX_DT = _C["max_dt"]
 C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
 C_BIAS_Q = _C["bias_q"]; C_BIAS_R_MOTION = _C["bias_r_motion"]; C_BIAS_R_REST = _C["bias_r_rest"]
 C_BIAS_R_MAG = _C["bias_r_mag"]
 
+# Relative heading variance (1/s) standing for "unknown": the next reading sets the heading.
+HEADING_VAR_UNKNOWN = 1.0e12
 # Relative change of the sample interval after which the coefficients are recomputed.
 DT_TOLERANCE = 0.01
 TWO_PI = 2.0 * math.pi
+
+
+def counts(s) -> dict:
+    """The counters of state s: {"samples": n, "acc_missing": n, ...} (ints)."""
+    return {name[2:]: int(s[_S[name]]) for name in COUNTER_FIELDS}
 
 
 # --- scalar helpers -----------------------------------------------------------------
@@ -264,10 +302,20 @@ def init_state(s, c, w, x, y, z):
         s[k] = 0.0
     store_unit_q(s, QG, w, x, y, z)
     s[QA] = 1.0
+    s[HEADING_VAR] = HEADING_VAR_UNKNOWN
     v = c[C_BIAS_SIGMA_INIT] * c[C_BIAS_SIGMA_INIT]
     s[P] = v
     s[P + 3] = v
     s[P + 5] = v
+
+
+def set_reference_field(s, norm, dip):
+    """Start with a confirmed reference field (uT, rad), e.g. one known from the whole log."""
+    s[REF_NORM] = norm
+    s[REF_DIP] = dip
+    s[CAND_NORM] = norm
+    s[CAND_DIP] = dip
+    s[REF_STATE] = 2.0
 
 
 @_jitable
@@ -350,13 +398,13 @@ def settle_bias_filters(s, c):
 
 @_jitable
 def start_accelerometer(s, c, ax, ay, az):
-    """First accepted accelerometer reading: settle the low-passes on it and align q_a."""
+    """First accepted accelerometer reading: start the mean on it and align q_a."""
     s[SEEN_ACC] = 1.0
+    s[ACC_TIME] = 0.0
     for k in range(3):
-        butterworth_settle(s, ALP + 4 * k, s[ACC_I + k])
+        s[ACC_MEAN + k] = s[ACC_I + k]
     nx, ny, nz = qrot(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[ACC_I], s[ACC_I + 1], s[ACC_I + 2])
     align_inclination(s, nx, ny, nz)
-    settle_bias_filters(s, c)
     butterworth_settle(s, RA, ax)
     butterworth_settle(s, RA + 4, ay)
     butterworth_settle(s, RA + 8, az)
@@ -392,11 +440,28 @@ def accept_accelerometer(s, c, ax, ay, az):
 
 
 @_jitable
-def correct_inclination(s, c, dt, rate2):
-    """Low-pass a_I, align q_a with it, and update the bias from the correction rate.
+def start_inclination(s, c, dt):
+    """Start-up, for tau_acc after the first reading: q_a follows the time-weighted mean of
+    a_I so far, m <- m + (a_I - m) dt / T (T the time since the first reading), whose
+    error shrinks as T grows instead of decaying from one possibly accelerated sample.
+    Then the low-passes are settled on the mean and the regular correction takes over, and
+    the heading's start-up mean restarts (its earlier readings saw a rougher inclination)."""
+    s[ACC_TIME] += dt
+    w = dt / s[ACC_TIME]
+    for k in range(3):
+        s[ACC_MEAN + k] += w * (s[ACC_I + k] - s[ACC_MEAN + k])
+    nx, ny, nz = qrot(s[QA], s[QA + 1], s[QA + 2], s[QA + 3], s[ACC_MEAN], s[ACC_MEAN + 1], s[ACC_MEAN + 2])
+    align_inclination(s, nx, ny, nz)
+    if s[ACC_TIME] >= c[C_TAU_ACC]:
+        for k in range(3):
+            butterworth_settle(s, ALP + 4 * k, s[ACC_MEAN + k])
+        settle_bias_filters(s, c)
+        s[HEADING_VAR] = HEADING_VAR_UNKNOWN
 
-    rate2: squared bias-corrected rate (rad/s)^2; scale-factor errors of the gyro look like
-    a bias proportional to it, so the measurement variance is sigma_motion^2 + (s |w|)^2."""
+
+@_jitable
+def correct_inclination(s, c, dt):
+    """Low-pass a_I, align q_a with it, and update the bias from the correction rate."""
     lx = butterworth(s, ALP, c, C_ACC_BW, s[ACC_I])
     ly = butterworth(s, ALP + 4, c, C_ACC_BW, s[ACC_I + 1])
     lz = butterworth(s, ALP + 8, c, C_ACC_BW, s[ACC_I + 2])
@@ -417,9 +482,7 @@ def correct_inclination(s, c, dt, rate2):
         # innovation y - C b with y = -r / dt + LP(R6 b)_xy, C = LP(R6)_xy
         e0 = -rx / dt + rbx - (c00 * bx + c01 * by + c02 * bz)
         e1 = -ry / dt + rby - (c10 * bx + c11 * by + c12 * bz)
-        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * rate2
-        r = (c[C_BIAS_R_MOTION] + scale2 * c[C_TAU_ACC]) / dt
-        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, r)
+        kalman_update2(s, c00, c01, c02, c10, c11, c12, e0, e1, c[C_BIAS_R_MOTION] / dt)
 
 
 @_jitable
@@ -618,29 +681,33 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     rx, ry, rz = gx - s[B], gy - s[B + 1], gz - s[B + 2]
     turning = rx * rx + ry * ry + rz * rz >= c[C_MAG_NEW_GYR] * c[C_MAG_NEW_GYR]
     track_disturbance(s, c, norm, math.atan2(-ez, h), dtm, turning)
-    if s[MAG_DIST] > 0.0:
-        if s[REJECT_T] < c[C_MAG_MAX_REJ]:
-            s[REJECT_T] += dtm
-            s[N_MAG_REJECTED] += 1.0
-            return
     target = 0.5 * math.pi - math.atan2(ey, ex)
+    if s[MAG_DIST] > 0.0 and s[REJECT_T] < c[C_MAG_MAX_REJ]:
+        # Rejected: a mildly disturbed field still carries heading information, so it keeps
+        # a weight reduced by Tukey's biweight of the disturbance size, (1 - (eps/eps_max)^2)^2
+        # for eps < eps_max (else none), eps^2 = (dnorm / ref_norm)^2 + ddip^2 (rad), the
+        # low-passed norm and dip against the reference.
+        s[REJECT_T] += dtm
+        s[N_MAG_REJECTED] += 1.0
+        if c[C_MAG_SOFT] > 0.0 and s[SEEN_MAG] > 0.0:
+            dn = (s[NORM_LP] - s[REF_NORM]) / s[REF_NORM]
+            dd = s[DIP_LP] - s[REF_DIP]
+            u = (dn * dn + dd * dd) / (c[C_MAG_SOFT] * c[C_MAG_SOFT])
+            if u < 1.0:
+                update_heading(s, target, dtm * (1.0 - u) * (1.0 - u))
+        return
     s[HEADING_AGE] = 0.0
     r20, r21, r22 = r6_row_z(s)
     if s[SEEN_MAG] == 0.0:
         s[SEEN_MAG] = 1.0
         s[DELTA] = wrap(target)
-        s[MAG_CORR] = 1.0
         s[HLP] = r20
         s[HLP + 1] = r21
         s[HLP + 2] = r22
         s[HLP + 3] = r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2]
         return
-    # gain for the time since the last reading, at least a running mean while starting
-    k_tau = 1.0 - math.exp(-dtm / c[C_TAU_MAG])
-    k = max(k_tau, 1.0 / (s[MAG_CORR] + 1.0))
-    s[MAG_CORR] += 1.0
-    e = wrap(target - s[DELTA])
-    s[DELTA] = wrap(s[DELTA] + k * e)
+    steady = s[HEADING_VAR] * c[C_TAU_MAG] < 2.0  # near p_ss = 1 / tau_mag
+    k, e = update_heading(s, target, dtm)
     # Vertical bias through the heading correction, as for the inclination: the E6 frame
     # turns by (R6 db)_z, which the heading filter (first-order, gain k) undoes at the
     # rate k e / dtm; row z of R6 and (R6 b)_z pass through the same first-order filter.
@@ -649,12 +716,30 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     s[HLP + 2] += k * (r22 - s[HLP + 2])
     s[HLP + 3] += k * (r20 * s[B] + r21 * s[B + 1] + r22 * s[B + 2] - s[HLP + 3])
     if (c[C_BIAS_MAG_SIGMA] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0 and s[REST] == 0.0
-            and k == k_tau and dtm > 0.0):
+            and steady and dtm > 0.0):
         c0, c1, c2 = s[HLP], s[HLP + 1], s[HLP + 2]
         innovation = -k * e / dtm + s[HLP + 3] - (c0 * s[B] + c1 * s[B + 1] + c2 * s[B + 2])
-        scale2 = c[C_GYRO_SCALE_SIGMA] * c[C_GYRO_SCALE_SIGMA] * (rx * rx + ry * ry + rz * rz)
-        kalman_update1(s, c0, c1, c2, innovation, (c[C_BIAS_R_MAG] + scale2 * c[C_TAU_MAG]) / dtm)
+        kalman_update1(s, c0, c1, c2, innovation, c[C_BIAS_R_MAG] / dtm)
         clip_bias(s, c)
+
+
+@_jitable
+def update_heading(s, target, weight):
+    """Scalar Kalman update of delta with the reading's heading target (rad).
+
+    The heading's relative variance p (1/s) grows by dt / tau_mag^2 per second (see
+    ``step``); a reading has relative noise 1 / weight, weight = the time it stands for
+    (s, reduced for disturbed readings), so k = p w / (1 + p w), delta <- delta + k e,
+    p <- (1 - k) p. In steady state k = dt / tau_mag (the first-order filter of time
+    constant tau_mag); from an unknown heading the gains run 1, 1/2, 1/3, ... (the mean),
+    and after a rejected stretch p has grown, so the heading recovers faster.
+    Returns (k, e)."""
+    pw = s[HEADING_VAR] * weight
+    k = pw / (1.0 + pw)
+    e = wrap(target - s[DELTA])
+    s[DELTA] = wrap(s[DELTA] + k * e)
+    s[HEADING_VAR] -= k * s[HEADING_VAR]
+    return k, e
 
 
 @_jitable
@@ -707,8 +792,10 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         if accept_accelerometer(s, c, ax, ay, az) and s[SEEN_ACC] == 0.0:
             start_accelerometer(s, c, ax, ay, az)
         elif dt > 0.0 and s[SEEN_ACC] > 0.0 and s[ACC_AGE] <= c[C_ACC_HOLD]:
-            rx, ry, rz = gx - s[B], gy - s[B + 1], gz - s[B + 2]
-            correct_inclination(s, c, dt, rx * rx + ry * ry + rz * rz if gyr_ok else 0.0)
+            if s[ACC_TIME] < c[C_TAU_ACC]:
+                start_inclination(s, c, dt)
+            else:
+                correct_inclination(s, c, dt)
         s[ACC_AGE] += dt
 
     if dt > 0.0:
@@ -719,26 +806,28 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         clip_bias(s, c)
 
     if c[C_USE_MAG] > 0.0:
+        s[HEADING_VAR] = min(s[HEADING_VAR] + dt / (c[C_TAU_MAG] * c[C_TAU_MAG]), HEADING_VAR_UNKNOWN)
         correct_heading(s, c, mx, my, mz, gx, gy, gz)
         s[MAG_AGE] += dt
         s[HEADING_AGE] += dt
 
 
 @_jitable
-def run(s, c, t, gyr, acc, mag, bias_in, q_out, bias_out, sigma_out, flags_out):
+def run(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out):
     """Batch loop: step through rows k of t (N,), gyr/acc/mag (N, 3) (NaN = missing),
     writing q_out (N, 4), bias_out (N, 3) rad/s, sigma_out (N, 3) rad/s and flags_out
     (N, 4) = (rest, mag_disturbed, acc_rejected, heading_age s). dt of row 0 is 0
-    (initialisation). With c[bias_external] set, the bias is taken from bias_in (N, 3)
-    instead of being estimated."""
+    (initialisation). With c[bias_external] set (the offline passes), row k of given
+    (N, 4) supplies the bias (rad/s, columns 0-2; not estimated) and tau_mag (s, column 3)."""
     n = t.shape[0]
     external = c[C_BIAS_EXTERNAL] > 0.0
     for k in range(n):
         dt = t[k] - t[k - 1] if k > 0 else 0.0
         if external:
-            s[B] = bias_in[k, 0]
-            s[B + 1] = bias_in[k, 1]
-            s[B + 2] = bias_in[k, 2]
+            s[B] = given[k, 0]
+            s[B + 1] = given[k, 1]
+            s[B + 2] = given[k, 2]
+            c[C_TAU_MAG] = given[k, 3]
         step(s, c, gyr[k, 0], gyr[k, 1], gyr[k, 2], acc[k, 0], acc[k, 1], acc[k, 2],
              mag[k, 0], mag[k, 1], mag[k, 2], dt)
         w, x, y, z = output(s)
