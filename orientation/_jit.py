@@ -21,4 +21,4 @@ def njit(function):
     """numba.njit(cache=True, nogil=True) of ``function``, or None without numba."""
     if not ENABLED:
         return None
-    return _numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})(function)
+    return _numba.njit(cache=True, nogil=True, error_model="numpy")(function)

@@ -430,3 +430,20 @@ def test_params_are_validated_and_json_safe():
         FusionParams(tau_mag=float("nan"))
     d = FusionParams().to_dict()
     assert FusionParams(**json.loads(json.dumps(d, allow_nan=False))) == FusionParams()
+
+
+def test_gyro_mode_is_exactly_gyro_integration():
+    """Mode gyro: q <- q exp(w dt / 2) and nothing else (no bias estimation), as integrate_gyro."""
+    from orientation import integrate_gyro
+    from orientation.sample import SampleBatch
+
+    rng = np.random.default_rng(4)
+    n = 4000
+    t = np.cumsum(rng.uniform(0.004, 0.006, n))
+    gyr = rng.normal(scale=0.5, size=(n, 3))
+    gyr[1000:2000] = 0.001  # a still stretch: a rest detector would start estimating a bias here
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1))
+    result = fuse(SampleBatch(t, gyr, acc), mode="gyro")
+    expected = integrate_gyro(gyr[1:], np.diff(t))
+    assert np.max(np.abs(result.q[1:] - expected)) < 1e-12
+    assert np.all(result.bias == 0.0) and not result.rest.any()

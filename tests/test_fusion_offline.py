@@ -10,7 +10,7 @@ from orientation.fusion.offline import _reverse, combine, smoothed_bias
 from orientation.metrics import error_angles
 from orientation.sample import SampleBatch
 
-from test_fusion import M_EARTH, deg, simulate, wobble
+from .test_fusion import M_EARTH, deg, simulate, wobble
 
 
 def rms_deg(x):

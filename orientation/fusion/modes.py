@@ -7,8 +7,8 @@ __all__ = ["MODES", "FRAMES", "mode_flags", "resolved_mode"]
 MODES = ("auto", "gyro", "imu", "marg")
 
 FRAMES = {
-    "gyro": "relative: the start orientation (q0, identity by default) is the reference; "
-            "nothing is absolute and the estimate drifts with the remaining gyro bias error",
+    "gyro": "relative: gyro integration only, from the start orientation (q0, identity by "
+            "default); nothing is absolute and the estimate drifts with the gyro bias",
     "imu": "earth frame with z up: inclination (roll/pitch) absolute from gravity; heading "
            "relative to the start (q0's heading, else the start heading is zero) and slowly drifting",
     "marg": "ENU (x magnetic east, y magnetic north, z up): inclination and heading absolute",

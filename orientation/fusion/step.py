@@ -798,7 +798,9 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
                 correct_inclination(s, c, dt)
         s[ACC_AGE] += dt
 
-    if dt > 0.0:
+    # Gyro mode is integration only: the bias is estimated with the accelerometer's help
+    # (rest detection, inclination corrections), so without it the bias stays as given.
+    if dt > 0.0 and c[C_USE_ACC] > 0.0:
         lx, ly, lz = detect_rest(s, c, gx, gy, gz, gyr_ok, dt)
         predict_bias(s, c, dt)
         if s[REST] > 0.0 and c[C_BIAS_EXTERNAL] == 0.0:

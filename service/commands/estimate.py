@@ -56,7 +56,7 @@ def estimate_recording(recording, mode: str = "auto", offline: bool = False, ali
     """(q (N, 4), FusionResult) for a Recording; gyro mode aligned to the first valid reference if asked."""
     result = fuse(recording.batch, mode=mode, offline=offline)
     q = result.q
-    if align_to_reference and result.mode == "gyro":
+    if align_to_reference and result.mode == "gyro" and recording.reference is not None:
         k = _first_valid_reference(recording)
         # q_k = q0 P_k with P the gyro product; choose q0' so that q'_k = r_k: q' = r_k q_k* q.
         q = quat.multiply(quat.multiply(recording.reference[k], quat.conjugate(q[k])), q)
@@ -64,7 +64,8 @@ def estimate_recording(recording, mode: str = "auto", offline: bool = False, ali
 
 
 def _first_valid_reference(recording) -> int:
-    valid = _reference_mask(recording)
+    """Index of the first sample with a reference orientation (whether or not it is scored)."""
+    valid = np.all(np.isfinite(recording.reference), axis=1)
     if not valid.any():
         raise CommandError("the log's reference orientation has no valid sample")
     return int(np.argmax(valid))
