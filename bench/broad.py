@@ -24,12 +24,12 @@ import sys
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from drivers.logs import open_log  # noqa: E402
 from orientation import integrate_gyro, quaternion as quat  # noqa: E402
 from orientation.fusion import FusionParams, fuse  # noqa: E402
 from orientation.metrics import error_angles, rmse_deg  # noqa: E402
@@ -54,15 +54,13 @@ class Trial:
 
 
 def load_trials(data: Path) -> list[Trial]:
+    """Every BROAD trial in ``data``, read by imutrack's own BROAD reader."""
     trials = []
     for path in sorted(data.glob("*.hdf5")):
-        with h5py.File(path, "r") as h:
-            trials.append(Trial(path.stem, float(h.attrs["sampling_rate"]),
-                                np.ascontiguousarray(h["imu_gyr"][:], dtype=np.float64),
-                                np.ascontiguousarray(h["imu_acc"][:], dtype=np.float64),
-                                np.ascontiguousarray(h["imu_mag"][:], dtype=np.float64),
-                                h["opt_quat"][:].astype(np.float64),
-                                h["movement"][:].astype(bool)))
+        recording = open_log(path)
+        batch = recording.batch
+        trials.append(Trial(path.stem, float(recording.metadata["rate_hz"]), batch.gyr, batch.acc, batch.mag,
+                            recording.reference, recording.reference_valid))
     return trials
 
 
