@@ -5,7 +5,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,7 @@ import pytest
 from drivers.logs import open_log
 from orientation import quaternion as quat
 from orientation.fusion import fuse
-from simulator.imu import ImuSpec, SimulatedImu
+from simulator.imu import SimulatedImu
 from simulator.profiles import make_profile
 
 from .serving import get_json, wait_for
