@@ -137,15 +137,14 @@ def test_estimate_reports_bad_files_clearly(tmp_path):
     assert status == 2 and "nothing to do" in err
 
 
-@pytest.mark.parametrize("fixture", sorted(p.name for p in FIXTURES.iterdir()) if FIXTURES.exists() else [])
-def test_every_fixture_format_estimates_and_replays(tmp_path, fixture):
-    path = FIXTURES / fixture
+def estimates_and_replays(tmp_path, path, options=(), query=""):
+    """`imutrack estimate` processes the log, and `imutrack serve --source replay:` serves it."""
     out = tmp_path / "est.csv"
-    status, _, err = imutrack("estimate", path, "-o", out)
+    status, _, err = imutrack("estimate", path, "-o", out, *options)
     assert status == 0, err
     _, q = read_estimate(out)
-    assert len(q) == len(open_log(path)) and np.allclose(np.linalg.norm(q, axis=1), 1.0)
-    process = start("serve", "--source", f"replay:{path}?loop=true", "--port", 0)
+    assert len(q) > 0 and np.allclose(np.linalg.norm(q, axis=1), 1.0)
+    process = start("serve", "--source", f"replay:{path}?loop=true{query}", "--port", 0)
     try:
         url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
         body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="an estimate")
@@ -155,6 +154,29 @@ def test_every_fixture_format_estimates_and_replays(tmp_path, fixture):
     finally:
         process.send_signal(signal.SIGINT)
         assert process.wait(20) == 0
+    return q
+
+
+@pytest.mark.parametrize("fixture", sorted(p.name for p in FIXTURES.iterdir()) if FIXTURES.exists() else [])
+def test_every_fixture_format_estimates_and_replays(tmp_path, fixture):
+    path = FIXTURES / fixture
+    assert len(estimates_and_replays(tmp_path, path)) == len(open_log(path))
+
+
+@pytest.mark.skipif(not BROAD.exists(), reason="BROAD recordings not present (../shared/broad)")
+def test_broad_trial_estimates_and_replays(tmp_path):
+    path = sorted(BROAD.glob("*.hdf5"))[0]
+    assert len(estimates_and_replays(tmp_path, path)) == len(open_log(path))
+
+
+def test_raw_capture_estimates_and_replays(tmp_path):
+    """Bytes of a device (here the simulator speaking imutrack lines) decode through the parser."""
+    capture = tmp_path / "capture.bin"
+    with open(capture, "wb") as out:
+        subprocess.run([sys.executable, "-m", "service.cli", "simulate", "--protocol", "imutrack", "--duration", "1", "--speed", "20"],
+                       cwd=REPO, env=ENV, stdout=out, timeout=60, check=True)
+    q = estimates_and_replays(tmp_path, capture, ("--protocol", "imutrack"), "&protocol=imutrack")
+    assert len(q) == len(open_log(capture, protocol="imutrack")) >= 190
 
 
 @pytest.mark.skipif(not BROAD.exists(), reason="BROAD recordings not present (../shared/broad)")
