@@ -102,7 +102,7 @@ class SerialSource(Source):
         self._rate_hz = rate_hz
         self._parser = make_parser(protocol, **protocol_options)
         self._clock = HostClock(rate_hz)
-        self._guard = TimeGuard()
+        self._guard = TimeGuard(nominal_period=None if rate_hz is None else 1.0 / rate_hz)
         self._port: serial.Serial | None = None
         self._seen: set[str] = set()
         self.connected = False

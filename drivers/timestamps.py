@@ -46,7 +46,9 @@ Three small pieces, used in this order by a serial source:
 
     Rebasing shifts all later times by a constant so that the offending sample lands
     one typical period after the previous one: the integrator sees an ordinary step.
-    The typical period is an exponential moving average of the accepted dt.
+    The typical period is an exponential moving average of the accepted dt that are
+    not gaps, seeded with the nominal period when the rate is known; three gaps in a
+    row restart it from the current step.
 """
 
 from __future__ import annotations
@@ -149,7 +151,9 @@ class HostClock:
 class TimeGuard:
     """Makes a stream of sample times safe to integrate; see the module docstring."""
 
-    def __init__(self, max_dt: float = 1.0, gap_factor: float = 1.8) -> None:
+    GAP_RUN_RESET = 3  # consecutive gaps after which the period estimate restarts
+
+    def __init__(self, max_dt: float = 1.0, gap_factor: float = 1.8, nominal_period: float | None = None) -> None:
         if not max_dt > 0:
             raise ValueError(f"max_dt must be positive, got {max_dt!r}")
         self.max_dt = max_dt
@@ -158,7 +162,8 @@ class TimeGuard:
         self.backward = 0
         self.gaps = 0
         self.jumps = 0
-        self.period: float | None = None
+        self.period: float | None = nominal_period
+        self._gap_run = 0
         self._offset = 0.0
         self._last_in: float | None = None
         self._last_out: float | None = None
@@ -192,8 +197,15 @@ class TimeGuard:
                 self.period = dt
             elif dt > self.gap_factor * period:
                 self.gaps += 1
+                self._gap_run += 1
+                # Gaps in a row mean the period estimate itself is wrong (say, a first dt
+                # taken inside one USB batch): start it again from this step.
+                if self._gap_run >= self.GAP_RUN_RESET:
+                    self.period = dt
+                    self._gap_run = 0
             else:
                 self.period = period + 0.05 * (dt - period)
+                self._gap_run = 0
         self._last_in = t
         self._last_out = t + self._offset
         return self._last_out

@@ -94,3 +94,17 @@ def test_guard_rebase_next_continues_one_period_later_without_counting():
     assert g.check(0.5) == pytest.approx(5.03)
     assert g.check(0.51) == pytest.approx(5.04)
     assert g.stats()["jumps"] == g.stats()["backward"] == 0
+
+
+def test_guard_period_recovers_from_a_wrong_first_step():
+    """A first dt taken inside a USB batch (far too short) must not make every later step a 'gap'."""
+    guard = TimeGuard()
+    times = [0.0, 0.0004] + [0.0004 + 0.005 * k for k in range(1, 400)]
+    for t in times:
+        assert guard.check(t) is not None
+    assert guard.gaps <= TimeGuard.GAP_RUN_RESET
+    assert abs(guard.period - 0.005) < 1e-4
+    with_rate = TimeGuard(nominal_period=0.005)
+    for t in times:
+        with_rate.check(t)
+    assert with_rate.gaps == 0

@@ -57,6 +57,15 @@ def _options(pairs: list[str]) -> dict:
     return options
 
 
+def _serial_url(path: str, protocol: str, options: dict, rate_hz: float) -> str:
+    """The serial:// URL that reads this device back: the parser options it shares, and its rate."""
+    from drivers.protocols import PROTOCOLS
+
+    shared = {k: v for k, v in options.items() if k in PROTOCOLS[protocol].options}
+    query = "".join(f"&{k}={v}" for k, v in shared.items())
+    return f"serial://{path}?protocol={protocol}{query}&rate={rate_hz:g}"
+
+
 def _write_log(source: SimSource, path: str, duration: float) -> int:
     from drivers.logs import CsvLogWriter
 
@@ -106,6 +115,6 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, TypeError) as exc:
             raise CommandError(str(exc)) from None
         print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
-        print(f"  serve it with: imutrack serve --source serial://{device.name}?protocol={args.protocol}", flush=True)
+        print(f"  serve it with: imutrack serve --source '{_serial_url(device.name, args.protocol, options, args.rate)}'", flush=True)
         simulated.run(stop)
     return 0
