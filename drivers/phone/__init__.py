@@ -1,0 +1,6 @@
+"""Live sources for phone apps: SensorServer (WebSocket), Sensor Logger (HTTP push), phyphox (REST).
+
+Each turns the app's per-sensor events into gyro-driven Samples (merge.SensorMerger) in
+imutrack units and frames (rad/s, m/s^2 with gravity, uT; the phone's device frame:
+x right, y up the screen, z out of the screen), with times in seconds.
+"""

@@ -1,0 +1,226 @@
+"""phyphox (Android / iOS app) as a live Source: polls the phone's remote-access REST API.
+
+With "Allow remote access" on, the phone serves HTTP (port 8080 on Android, 80 on iOS).
+Every ``POLL_PERIOD`` seconds this source asks for what is new in each sensor group:
+
+    GET /get?gyr_time=T&gyrX=T|gyr_time&gyrY=T|gyr_time&gyrZ=T|gyr_time&acc_time=T&accX=T|acc_time&...
+
+where T is the last time received of that group (``full`` before any), and reads
+
+    {"buffer": {"gyrX": {"size": 0, "updateMode": "partial", "buffer": [...]}, ...},
+     "status": {"session": "...", "measuring": true, ...}}
+
+Buffer names depend on the experiment; the defaults (gyrX/gyrY/gyrZ/gyr_time,
+accX/accY/accZ/acc_time, magX/magY/magZ/mag_time) are an experiment with all three sensors;
+pass ``gyro=("x", "y", "z", "t")``-style tuples for others. Times are seconds since the
+experiment's start. Units: phyphox reports gyro rad/s, "acceleration with g" m/s^2
+(gravity included, the sign of Android's accelerometer on both platforms: phyphox converts
+iOS readings) and magnetometer uT, so nothing is converted (an experiment built on
+"linear acceleration" gives acc without gravity: do not use one for fusion).
+
+Robustness: a response that is not JSON, lacks ``buffer``, or has a group whose buffers are
+missing, not lists, or of unequal length counts as ``malformed`` (the group's T does not
+advance, so nothing is lost); a ``null`` value (phyphox's NaN) is dropped by the merger as
+non-finite. A connection error, HTTP error or timeout (each request bounded by
+``TIMEOUT``) disconnects; polling resumes with exponential backoff and continues from T,
+so data recorded meanwhile is fetched on return. A new ``status.session`` (the experiment
+was cleared or restarted: its times start again) resets T and rebases the time.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+import urllib.error
+import urllib.request
+
+from ..source import Sink, Source
+from .stream import Backoff, SampleStream, real
+
+__all__ = ["PhyphoxSource", "DEFAULT_BUFFERS"]
+
+#: Buffer names per sensor kind: (x, y, z, time).
+DEFAULT_BUFFERS = {
+    "gyr": ("gyrX", "gyrY", "gyrZ", "gyr_time"),
+    "acc": ("accX", "accY", "accZ", "acc_time"),
+    "mag": ("magX", "magY", "magZ", "mag_time"),
+}
+_ORDER = {"acc": 0, "mag": 1, "gyr": 2}  # readings at one instant go before the gyro
+
+
+class PhyphoxSource(Source):
+    """Samples from phyphox remote access at ``host:port``; see the module docstring.
+
+    gyro / acc / mag: buffer names (x, y, z, time) of each sensor; acc or mag None to skip it.
+    max_age: s, see SensorMerger.
+    """
+
+    kind = "phyphox"
+    POLL_PERIOD = 0.05  # s between requests
+    TIMEOUT = 2.0  # s, bound of one request
+    BACKOFF_MIN = 0.1  # s
+    BACKOFF_MAX = 2.0  # s
+
+    def __init__(self, host: str, port: int = 8080, *, gyro=DEFAULT_BUFFERS["gyr"], acc=DEFAULT_BUFFERS["acc"],
+                 mag=DEFAULT_BUFFERS["mag"], max_age: float = 0.1) -> None:
+        if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
+            raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
+        if not host:
+            raise ValueError("host must be given (the phone's address)")
+        self.host = host
+        self.port = port
+        self.buffers: dict[str, tuple[str, str, str, str]] = {}
+        for kind, names in (("gyr", gyro), ("acc", acc), ("mag", mag)):
+            if names is None and kind != "gyr":
+                continue
+            names = tuple(names)
+            if len(names) != 4 or not all(isinstance(n, str) and n and "&" not in n and "=" not in n for n in names):
+                raise ValueError(f"{kind} buffers must be 4 names (x, y, z, time), got {names!r}")
+            self.buffers[kind] = names
+        self._stream = SampleStream(max_age)
+        self._opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+        self._after: dict[str, float | None] = dict.fromkeys(self.buffers)
+        self.session: str | None = None
+        self.measuring: bool | None = None
+        self.connected = False
+        self.polls = 0
+        self.malformed = 0
+        self.sessions = 0
+        self.connect_attempts = 0
+        self.reconnects = 0
+        self.reconnect_attempts = 0
+        self.last_error: str | None = None
+        self._lost = False
+
+    @property
+    def name(self) -> str:
+        return f"phyphox://{self.host}:{self.port}"
+
+    @property
+    def sensors(self) -> frozenset[str]:
+        return frozenset(self._stream.seen) or frozenset(self.buffers)
+
+    def request_url(self) -> str:
+        """The /get URL of the next poll (T per group: the last time received, or full)."""
+        query = []
+        for kind, (x, y, z, t) in self.buffers.items():
+            after = self._after[kind]
+            mark = "full" if after is None else repr(after)
+            query.append(f"{t}={mark}")
+            query.extend(f"{name}={mark}|{t}" for name in (x, y, z))
+        return f"http://{self.host}:{self.port}/get?" + "&".join(query)
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
+        while not stop.is_set():
+            started = time.monotonic()
+            body = self._fetch()
+            if body is None:
+                backoff.wait(stop)
+                continue
+            backoff.reset()
+            self._handle(body, sink)
+            stop.wait(max(0.0, self.POLL_PERIOD - (time.monotonic() - started)))
+        self.connected = False
+
+    def status(self) -> dict:
+        return {
+            "live": self.connected and self._stream.live(),
+            "connected": self.connected,
+            "url": f"http://{self.host}:{self.port}/get",
+            "session": self.session,
+            "measuring": self.measuring,
+            "polls": self.polls,
+            "malformed": self.malformed,
+            "sessions": self.sessions,
+            **self._stream.stats(),
+            "reconnects": self.reconnects,
+            "reconnect_attempts": self.reconnect_attempts,
+            "last_error": self.last_error,
+        }
+
+    # -- polling -------------------------------------------------------------------------
+    def _fetch(self) -> bytes | None:
+        """The body of one /get, or None (disconnected, error recorded)."""
+        if not self.connected:
+            if self.connect_attempts:
+                self.reconnect_attempts += 1
+            self.connect_attempts += 1
+        try:
+            with self._opener.open(self.request_url(), timeout=self.TIMEOUT) as response:
+                body = response.read()
+        except (urllib.error.URLError, OSError, ValueError) as exc:  # HTTPError is a URLError
+            self.last_error = f"{self.host}:{self.port}: {getattr(exc, 'reason', None) or exc}"
+            if self.connected:
+                self._lost = True
+            self.connected = False
+            return None
+        if not self.connected:
+            if self._lost:
+                self.reconnects += 1
+            self.connected = True
+        self.polls += 1
+        return body
+
+    def _handle(self, body: bytes, sink: Sink) -> None:
+        try:
+            reply = json.loads(body)
+        except (ValueError, RecursionError):
+            self.malformed += 1
+            return
+        buffers = reply.get("buffer") if isinstance(reply, dict) else None
+        if not isinstance(buffers, dict):
+            self.malformed += 1
+            return
+        status = reply.get("status")
+        if isinstance(status, dict) and self._new_session(status):
+            return  # asked with the old session's times: ask again from the start
+        events = []
+        for kind, names in self.buffers.items():
+            columns = [buffers.get(n, {}).get("buffer") if isinstance(buffers.get(n), dict) else None for n in names]
+            if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) != 1:
+                self.malformed += 1
+                continue
+            xs, ys, zs, ts = columns
+            if not ts:
+                continue
+            last = real(ts[-1])
+            if last is None or not math.isfinite(last):
+                self.malformed += 1
+                continue
+            for x, y, z, t in zip(xs, ys, zs, ts):
+                xyz = (_number(x), _number(y), _number(z))
+                t = _number(t)
+                if None in xyz or t is None:
+                    self.malformed += 1
+                    continue
+                events.append((t, _ORDER[kind], kind, xyz))
+            self._after[kind] = last
+        events.sort(key=lambda e: (e[0], e[1]))
+        for t, _, kind, xyz in events:
+            self._stream.event(kind, t, xyz, sink)
+
+    def _new_session(self, status: dict) -> bool:
+        """Note ``status``; True when its session replaces a known one (T and time are reset)."""
+        measuring = status.get("measuring")
+        if isinstance(measuring, bool):
+            self.measuring = measuring
+        session = status.get("session")
+        if not isinstance(session, str) or session == self.session:
+            return False
+        known, self.session = self.session, session
+        if known is None:
+            return False
+        self.sessions += 1
+        self._after = dict.fromkeys(self.buffers)
+        self._stream.restart()
+        return True
+
+
+def _number(value) -> float | None:
+    """A buffer entry as a float: JSON null (phyphox's NaN) is NaN, a non-number None."""
+    if value is None:
+        return float("nan")
+    return real(value)
