@@ -46,14 +46,18 @@ def test_out_of_order_repeats_nonfinite_are_counted_and_dropped():
     assert st_["out_of_order"] == 3 and st_["nonfinite"] == 3 and st_["events"] == {"gyr": 2, "acc": 1, "mag": 0}
 
 
-def test_a_large_step_back_restarts_the_stream():
+def test_a_large_step_back_restarts_the_stream_once_confirmed():
     m = SensorMerger(max_age=0.1, restart_s=1.0)
     m.add("acc", 100.0, (0, 0, 9.8))
     m.add("gyr", 100.0, (0, 0, 0))
-    m.add("acc", 0.0, (0, 0, 1.0))  # the phone's clock restarted
-    s = m.add("gyr", 0.001, (0, 0, 0))
-    assert s is not None and s.acc == Vec3(0, 0, 1.0)
-    assert m.stats()["restarts"] == 2
+    assert m.add("gyr", 0.0, (0, 0, 0)) is None  # a stray old event: dropped
+    assert m.add("gyr", 100.01, (0, 0, 0)) is not None  # the stream goes on
+    m.add("acc", 0.0, (0, 0, 1.0))  # the phone's clock restarted ...
+    m.add("acc", 0.01, (0, 0, 2.0))  # ... confirmed by the next event
+    assert m.add("gyr", 0.001, (0, 0, 0)) is None
+    s = m.add("gyr", 0.011, (0, 0, 0))
+    assert s is not None and s.acc == Vec3(0, 0, 2.0)
+    assert m.stats()["restarts"] == 2 and m.stats()["out_of_order"] == 3
 
 
 def test_bad_parameters():

@@ -18,9 +18,11 @@ Dropped and counted, never raised:
 * non-finite time or value (NaN, inf): ``nonfinite``;
 * an event not later than the previous one of its own stream (a repeat, or out of
   order): ``out_of_order``;
-* except a step back by more than ``restart_s`` seconds: that stream's clock restarted
-  (the phone rebooted, the app restarted its experiment), so the stream starts again
-  from this event (``restarts``) instead of dropping everything that follows.
+* except when two events in a row (in order with each other) are both more than
+  ``restart_s`` seconds behind: that stream's clock restarted (the app restarted its
+  experiment, the phone rebooted), so the stream starts again from the second
+  (``restarts``) instead of dropping everything that follows; a single stray old event is
+  just dropped.
 
 Units are not converted here: each source converts its app's units first.
 """
@@ -64,6 +66,7 @@ class SensorMerger:
         """Forget the streams (a new connection or session); the counters are kept."""
         self._last_t: dict[str, float | None] = dict.fromkeys(KINDS)
         self._latest: dict[str, tuple[float, Vec3] | None] = {"acc": None, "mag": None}
+        self._behind: dict[str, float | None] = dict.fromkeys(KINDS)  # a first event far behind
 
     def add(self, kind: str, t: float, xyz) -> Sample | None:
         """One event: kind in KINDS, t (s), xyz three numbers; a Sample for an accepted gyro event."""
@@ -75,12 +78,13 @@ class SensorMerger:
             return None
         last = self._last_t[kind]
         if last is not None and t <= last:
-            if last - t <= self.restart_s:
+            if not self._confirms_restart(kind, t, last):
                 self.out_of_order += 1
                 return None
             self.restarts += 1
             if kind != "gyr":
                 self._latest[kind] = None
+        self._behind[kind] = None
         self._last_t[kind] = t
         self.events[kind] += 1
         v = Vec3(float(x), float(y), float(z))
@@ -95,6 +99,14 @@ class SensorMerger:
         if mag is None:
             self.without_mag += 1
         return Sample(float(t), v, acc, mag)
+
+    def _confirms_restart(self, kind: str, t: float, last: float) -> bool:
+        """True for the second of two events in order, both more than restart_s behind ``last``."""
+        if last - t <= self.restart_s:
+            return False
+        behind = self._behind[kind]
+        self._behind[kind] = t
+        return behind is not None and behind < t <= behind + self.restart_s
 
     def _reading(self, kind: str, t: float) -> Vec3 | None:
         latest = self._latest[kind]

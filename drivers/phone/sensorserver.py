@@ -27,10 +27,11 @@ is disconnected and reconnects with exponential backoff (``BACKOFF_MIN`` ..
 from __future__ import annotations
 
 import json
+import socket
 import threading
 from urllib.parse import quote
 
-from websockets.exceptions import InvalidHandshake, InvalidURI, WebSocketException
+from websockets.exceptions import WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
 from ..source import Sink, Source
@@ -78,7 +79,6 @@ class SensorServerSource(Source):
         self.url = f"ws://{host}:{port}{sensorserver_path(types)}"
         self._wanted = wanted
         self._stream = SampleStream(max_age)
-        self._ws: ClientConnection | None = None
         self._ns0: int | None = None
         self.connected = False
         self.connect_attempts = 0
@@ -101,23 +101,28 @@ class SensorServerSource(Source):
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
         backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
-        try:
-            while not stop.is_set():
-                if self._ws is None:
-                    if not self._connect():
-                        backoff.wait(stop)
-                        continue
-                    backoff.reset()
-                try:
-                    message = self._ws.recv(timeout=self.RECV_TIMEOUT)
-                except TimeoutError:
-                    continue
-                except (WebSocketException, OSError) as exc:
-                    self._lose(exc)
-                    continue
-                self._handle(message, sink)
-        finally:
-            self._close()
+        while not stop.is_set():
+            ws = self._connect()
+            if ws is None:
+                backoff.wait(stop)
+                continue
+            backoff.reset()
+            with ws:
+                self._receive(ws, sink, stop)
+            self.connected = False
+
+    def _receive(self, ws: ClientConnection, sink: Sink, stop: threading.Event) -> None:
+        """Handle messages until ``stop`` or the connection is lost."""
+        while not stop.is_set():
+            try:
+                message = ws.recv(timeout=self.RECV_TIMEOUT)
+            except TimeoutError:
+                continue
+            except (WebSocketException, OSError) as exc:
+                self.last_error = f"{self.url} lost: {exc}"
+                self._lost = True
+                return
+            self._handle(message, sink)
 
     def status(self) -> dict:
         return {
@@ -134,36 +139,30 @@ class SensorServerSource(Source):
         }
 
     # -- connection ----------------------------------------------------------------------
-    def _connect(self) -> bool:
+    def _connect(self) -> ClientConnection | None:
+        """An open connection (status connected), or None with ``last_error`` set.
+
+        The TCP socket is opened here, so no proxy from the environment is used (the phone
+        is on the local network) and the connect is bounded by ``OPEN_TIMEOUT``.
+        """
         if self.connect_attempts:
             self.reconnect_attempts += 1
         self.connect_attempts += 1
+        sock = None
         try:
-            self._ws = connect(self.url, open_timeout=self.OPEN_TIMEOUT, close_timeout=1.0, proxy=None,
-                               compression=None)
-        except (InvalidHandshake, InvalidURI, WebSocketException, OSError, TimeoutError) as exc:
+            sock = socket.create_connection((self.host, self.port), timeout=self.OPEN_TIMEOUT)
+            ws = connect(self.url, sock=sock, open_timeout=self.OPEN_TIMEOUT, close_timeout=1.0, compression=None)
+        except (WebSocketException, OSError) as exc:  # TimeoutError is an OSError
+            if sock is not None:
+                sock.close()
             self.last_error = f"cannot connect to {self.url}: {exc}"
-            return False
+            return None
         if self._lost:
             self.reconnects += 1
         self._stream.restart()
         self._ns0 = None
         self.connected = True
-        return True
-
-    def _lose(self, exc: Exception) -> None:
-        self.last_error = f"{self.url} lost: {exc}"
-        self._lost = True
-        self._close()
-
-    def _close(self) -> None:
-        ws, self._ws = self._ws, None
-        self.connected = False
-        if ws is not None:
-            try:
-                ws.close()
-            except (WebSocketException, OSError):
-                pass  # the phone is gone; nothing left to release
+        return ws
 
     # -- messages ------------------------------------------------------------------------
     def _handle(self, message, sink: Sink) -> None:
