@@ -197,7 +197,8 @@ class PhyphoxSource(Source):
                     self.malformed += 1
                     continue
                 events.append((t, _ORDER[kind], kind, xyz))
-            self._after[kind] = last
+            after = self._after[kind]
+            self._after[kind] = last if after is None else max(after, last)
         events.sort(key=lambda e: (e[0], e[1]))
         for t, _, kind, xyz in events:
             self._stream.event(kind, t, xyz, sink)
