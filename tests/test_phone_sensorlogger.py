@@ -38,7 +38,7 @@ def test_a_documented_android_batch():
     ]}
     source = SensorLoggerPushSource()
     result = source.accept(json.dumps(body).encode())
-    assert result == {"ok": True, "accepted": 5, "rejected": 0, "ignored": 1, "reason": None}
+    assert result == {"ok": True, "error": None, "accepted": 5, "rejected": 0, "ignored": 1, "reason": None}
     with Running(source) as run:
         wait_for(lambda: len(run.samples) == 2, "two samples")
     a, b = run.samples
@@ -118,7 +118,8 @@ def test_bad_bodies_are_refused_with_a_reason():
     for body in (b"not json", b"[1]", b"\xff\xfe", b"[" * 100_000, None, 5, {"payload": 5},
                  {"payload": [], "sessionId": 7}, json.dumps({"messageId": 1}).encode()):
         result = source.accept(body)
-        assert result["ok"] is False and result["accepted"] == 0 and isinstance(result["reason"], str), body
+        assert result["ok"] is False and result["error"] == "bad_body" and result["accepted"] == 0, body
+        assert isinstance(result["reason"], str)
     status = source.status()
     assert status["bad_batches"] == 9 and status["batches"] == 0 and status["last_error"]
 
@@ -179,7 +180,7 @@ def test_sessions_message_gaps_and_a_full_queue():
     assert source.accept(batch("a", 4, T0 + 5_000_000))["ok"]  # 2 and 3 never arrived
     assert source.accept(batch("b", 1, 10))["ok"]  # a new recording, its own clock
     refused = source.accept({"sessionId": "b", "payload": [batch("b", 2, 20)["payload"][0]] * 2})
-    assert refused["ok"] is False and "queue full" in refused["reason"]
+    assert refused["ok"] is False and refused["error"] == "queue_full" and "queue full" in refused["reason"]
     with Running(source) as run:
         wait_for(lambda: len(run.samples) == 3, "samples")
     status = source.status()
@@ -218,7 +219,7 @@ class Endpoint:
             def do_POST(self):
                 body = self.rfile.read(int(self.headers.get("Content-Length", 0)))
                 result = owner.accept(body)
-                status = 200 if result["ok"] else (503 if "queue full" in (result["reason"] or "") else 400)
+                status = {None: 200, "bad_body": 400, "queue_full": 503}[result["error"]]
                 reply = json.dumps(result).encode()
                 self.send_response(status)
                 self.send_header("Content-Type", "application/json")

@@ -121,21 +121,24 @@ class SensorLoggerPushSource(Source):
     def accept(self, body) -> dict:
         """Validate and queue one pushed batch (bytes, str or an already parsed dict).
 
-        Returns {"ok": bool, "accepted": n, "rejected": n, "ignored": n, "reason": str | None};
-        ok is False for a body that is not a batch at all, or refused because the queue is full.
+        Returns {"ok": bool, "error": None | "bad_body" | "queue_full", "accepted": n entries
+        queued, "rejected": n bad entries, "ignored": n entries of unused sensors, "reason": str | None}
+        (the reason of the bad body, the full queue, or the first bad entry). An HTTP endpoint
+        answers 200 when ok, 400 for "bad_body", 503 for "queue_full".
         """
         batch, reason = _parse_body(body)
         if batch is None:
             with self._ready:
                 self.bad_batches += 1
                 self.last_error = reason
-            return {"ok": False, "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason}
+            return {"ok": False, "error": "bad_body", "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason}
         session, device, message_id, entries, rejected, ignored, entry_reason = batch
         with self._ready:
             if self._queued + len(entries) > self.max_queued:
                 self.refused_batches += 1
                 self.last_error = "queue full: the source is not consuming batches"
-                return {"ok": False, "accepted": 0, "rejected": 0, "ignored": 0, "reason": self.last_error}
+                return {"ok": False, "error": "queue_full", "accepted": 0, "rejected": 0, "ignored": 0,
+                        "reason": self.last_error}
             self.batches += 1
             self.entries_accepted += len(entries)
             self.entries_rejected += rejected
@@ -145,7 +148,8 @@ class SensorLoggerPushSource(Source):
             self._queue.append((session, device, message_id, entries))
             self._queued += len(entries)
             self._ready.notify()
-        return {"ok": True, "accepted": len(entries), "rejected": rejected, "ignored": ignored, "reason": entry_reason}
+        return {"ok": True, "error": None, "accepted": len(entries), "rejected": rejected, "ignored": ignored,
+                "reason": entry_reason}
 
     # -- the source's side ---------------------------------------------------------------
     def run(self, sink: Sink, stop: threading.Event) -> None:
