@@ -194,6 +194,12 @@ class SensorServerEmulator:
         with self._lock:
             self._injected.append(message)
 
+    @property
+    def pending(self) -> int:
+        """Injected messages not sent yet."""
+        with self._lock:
+            return len(self._injected)
+
     def timestamp_ns(self, t: float) -> int:
         """The Android timestamp (ns since boot) of phone time t (s)."""
         return self.boot_ns + round(t * 1e9)
@@ -284,6 +290,12 @@ class PhyphoxEmulator:
     def inject(self, body: bytes) -> None:
         with self._lock:
             self._injected.append(body)
+
+    @property
+    def pending(self) -> int:
+        """Injected replies not served yet."""
+        with self._lock:
+            return len(self._injected)
 
     def respond(self, path: str) -> tuple[int, bytes]:
         """(HTTP status, body) for a request path."""

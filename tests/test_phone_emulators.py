@@ -18,7 +18,12 @@ import pytest
 from orientation import quaternion as quat
 from orientation.sample import Sample
 from simulator.imu import ImuSpec, SimulatedImu
-from simulator.phone import PhoneSensors, PhyphoxEmulator, SensorLoggerPusher, SensorServerEmulator
+from simulator.phone import (
+    PhoneSensors,
+    PhyphoxEmulator,
+    SensorLoggerPusher,
+    SensorServerEmulator,
+)
 
 TIMEOUT = 20.0  # s, generous: the machine is shared
 
@@ -30,14 +35,14 @@ class Running:
         self.source = source
         self.samples: list[Sample] = []
         self.stop = threading.Event()
-        self.errors: list[BaseException] = []
+        self.errors: list[Exception] = []
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.accept = accept
 
     def _run(self):
         try:
             self.source.run(self.sink, self.stop)
-        except BaseException as exc:  # recorded so the test fails with it
+        except Exception as exc:  # recorded so the test fails with it
             self.errors.append(exc)
 
     def sink(self, sample):
@@ -157,6 +162,7 @@ def test_phone_sensors_are_the_documented_simulators():
 
 
 def test_sensorserver_emulator_speaks_the_documented_messages():
+    from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
 
     emulator = SensorServerEmulator(PhoneSensors("static")).start()
@@ -167,9 +173,8 @@ def test_sensorserver_emulator_speaks_the_documented_messages():
         assert set(message) == {"values", "timestamp", "accuracy"}  # no type on the single endpoint
         assert isinstance(message["timestamp"], int) and message["timestamp"] > emulator.boot_ns - 10**9
         assert message["values"] == pytest.approx([0.0, 0.0, 9.80665], abs=0.05)  # flat and still
-        with pytest.raises(Exception):
-            with connect(f"ws://127.0.0.1:{emulator.port}/nothing", proxy=None) as ws:
-                ws.recv(timeout=TIMEOUT)
+        with pytest.raises(ConnectionClosed), connect(f"ws://127.0.0.1:{emulator.port}/nothing", proxy=None) as ws:
+            ws.recv(timeout=TIMEOUT)  # closed by the server: unknown endpoint
     finally:
         emulator.stop()
 

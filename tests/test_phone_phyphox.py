@@ -1,5 +1,6 @@
 """PhyphoxSource against the phyphox emulator over real HTTP on 127.0.0.1."""
 
+import itertools
 import json
 import socket
 from urllib.parse import parse_qsl, urlsplit
@@ -9,7 +10,13 @@ import pytest
 from drivers.phone.phyphox import PhyphoxSource
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, PhyphoxEmulator
-from tests.test_phone_emulators import Running, Truth, check_against_truth, integration_error, wait_for
+from tests.test_phone_emulators import (
+    Running,
+    Truth,
+    check_against_truth,
+    integration_error,
+    wait_for,
+)
 
 
 @pytest.fixture
@@ -32,6 +39,7 @@ def test_samples_equal_the_simulator_and_integrate_to_its_truth(emulator):
     status = source.status()
     assert status["malformed"] == 0 and status["measuring"] is True and status["session"] == emulator.session
     assert status["polls"] >= 2 and source.sensors == {"gyr", "acc", "mag"}
+    json.dumps(status)
 
 
 def test_polls_ask_for_what_is_newer_than_the_last_time(emulator):
@@ -78,7 +86,7 @@ def test_malformed_replies_are_counted_and_lose_nothing(emulator):
         wait_for(lambda: len(run.samples) >= 20, "first samples")
         for body in bad:
             emulator.inject(body)
-        wait_for(lambda: not emulator._injected, "injected replies served")
+        wait_for(lambda: emulator.pending == 0, "injected replies served")
         count = len(run.samples)
         wait_for(lambda: len(run.samples) >= count + 100, "samples after the bad replies")
     status = source.status()
@@ -114,7 +122,7 @@ def test_a_new_session_restarts_from_full(emulator):
     truth = Truth(emulator.sensors, emulator.sensors.now() + 1.0)
     assert check_against_truth(new, truth) == 0  # from the new experiment's start
     t = [s.t for s in run.samples]
-    assert all(b > a for a, b in zip(t, t[1:]))
+    assert all(b > a for a, b in itertools.pairwise(t))
 
 
 def test_nobody_listening_and_options():
@@ -129,6 +137,6 @@ def test_nobody_listening_and_options():
     assert custom.name == "phyphox://phone:80" and custom.sensors == {"gyr"}
     assert dict(parse_qsl(urlsplit(custom.request_url()).query)) == {
         "tw": "full", "wx": "full|tw", "wy": "full|tw", "wz": "full|tw"}
-    for bad in (dict(port=0), dict(gyro=None), dict(gyro=("a", "b", "c")), dict(acc=("a", "b", "c", "d&e"))):
+    for bad in ({"port": 0}, {"gyro": None}, {"gyro": ("a", "b", "c")}, {"acc": ("a", "b", "c", "d&e")}):
         with pytest.raises((ValueError, TypeError)):
             PhyphoxSource("127.0.0.1", **{"port": 8080, **bad})

@@ -17,7 +17,13 @@ from orientation.sample import Vec3
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, SensorLoggerPusher
 from simulator.profiles import Static
-from tests.test_phone_emulators import Running, Truth, check_against_truth, integration_error, wait_for
+from tests.test_phone_emulators import (
+    Running,
+    Truth,
+    check_against_truth,
+    integration_error,
+    wait_for,
+)
 
 T0 = 1698501144401773000  # UTC epoch ns, from the documented example
 
@@ -48,6 +54,7 @@ def test_a_documented_android_batch():
     status = source.status()
     assert status["reference"] == {"t": 0.002, "q": [1.0, 0.0, 0.0, 0.0]}
     assert status["session"] == "s1" and status["device"] == "d1" and status["entries_ignored"] == 1
+    json.dumps(status)
 
 
 @pytest.mark.parametrize("platform, standardised, split", [
@@ -197,7 +204,7 @@ def test_concurrent_accepts_are_all_counted():
             ns = T0 + (worker * 50 + k) * 1_000_000
             source.accept({"sessionId": "s", "payload": [{"name": "gyroscope", "time": ns, "values": xyz(0, 0, 0)}]})
 
-    with Running(source) as run:
+    with Running(source):
         threads = [threading.Thread(target=push, args=(w,)) for w in range(4)]
         for th in threads:
             th.start()

@@ -1,5 +1,6 @@
 """SensorServerSource against the SensorServer emulator over real WebSockets on 127.0.0.1."""
 
+import itertools
 import json
 import socket
 from urllib.parse import parse_qs, unquote, urlsplit
@@ -9,7 +10,13 @@ import pytest
 from drivers.phone.sensorserver import SensorServerSource, sensorserver_path
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, SensorServerEmulator
-from tests.test_phone_emulators import Running, Truth, check_against_truth, integration_error, wait_for
+from tests.test_phone_emulators import (
+    Running,
+    Truth,
+    check_against_truth,
+    integration_error,
+    wait_for,
+)
 
 
 @pytest.fixture
@@ -31,6 +38,7 @@ def test_samples_equal_the_simulator_and_integrate_to_its_truth(emulator):
     status = source.status()
     assert status["malformed"] == 0 and status["merge"]["out_of_order"] == 0
     assert status["samples"] == len(samples) and source.sensors == {"gyr", "acc", "mag"}
+    json.dumps(status)
     assert status["merge"]["events"]["acc"] > 0.4 * status["merge"]["events"]["gyr"]  # 100 Hz vs 200 Hz
 
 
@@ -48,7 +56,7 @@ def test_the_phone_going_away_disconnects_retries_and_resumes(emulator):
     status = source.status()
     assert status["reconnects"] == 1 and status["time"]["jumps"] == 0
     t = [s.t for s in run.samples]
-    assert all(b > a for a, b in zip(t, t[1:]))  # the time guard rebased the reconnect
+    assert all(b > a for a, b in itertools.pairwise(t))  # the time guard rebased the reconnect
     assert t[before] - t[before - 1] < 0.1  # no gap of the outage in the delivered time
 
 
@@ -77,7 +85,7 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
         emulator.inject('{"values": [1, 2, 3], "timestamp": 1, "type": "android.sensor.light"}')
         emulator.inject('{"values": [NaN, 0, 0], "timestamp": %d, "type": "%s"}' % (emulator.timestamp_ns(10**4), gyro))
         emulator.inject(json.dumps({"values": [0, 0, 0], "timestamp": 0, "type": gyro}))  # far in the past
-        wait_for(lambda: source.status()["ignored"] >= 1 and source.status()["merge"]["nonfinite"] >= 1, "injected")
+        wait_for(lambda: emulator.pending == 0 and source.status()["merge"]["out_of_order"] >= 1, "injected")
         count = len(run.samples)
         wait_for(lambda: len(run.samples) >= count + 50, "samples after the bad messages")
     status = source.status()
@@ -86,7 +94,7 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
     assert status["merge"]["out_of_order"] == 1 and status["merge"]["restarts"] == 0
     assert all(s.gyr.x == s.gyr.x for s in run.samples)  # no NaN delivered
     t = [s.t for s in run.samples]
-    assert all(b > a for a, b in zip(t, t[1:]))
+    assert all(b > a for a, b in itertools.pairwise(t))
 
 
 def test_nobody_listening_counts_attempts_and_stops_promptly():
@@ -111,7 +119,7 @@ def test_subscription_url_and_options():
     assert source.name == "sensorserver://phone.local:8080"
     assert json.loads(unquote(source.url.split("types=")[1])) == ["android.sensor.gyroscope", "android.sensor.accelerometer"]
     assert source.sensors == {"gyr", "acc"}
-    for bad in (dict(port=0), dict(port=70000), dict(port="8080"), dict(sensors=("acc",)), dict(sensors=("gyr", "light"))):
+    for bad in ({"port": 0}, {"port": 70000}, {"port": "8080"}, {"sensors": ("acc",)}, {"sensors": ("gyr", "light")}):
         with pytest.raises(ValueError):
             SensorServerSource("127.0.0.1", **{"port": 8080, **bad})
 
