@@ -27,6 +27,7 @@ the same port (the phone left the network and came back; its sensor clock kept r
 
 from __future__ import annotations
 
+import http.client
 import json
 import threading
 import time
@@ -423,6 +424,6 @@ class SensorLoggerPusher:
             try:
                 self.post(body)
                 self.posts += 1
-            except (urllib.error.URLError, OSError) as exc:
+            except (urllib.error.URLError, http.client.HTTPException, OSError) as exc:
                 self.failures += 1
                 self.last_error = str(exc)

@@ -8,6 +8,7 @@ taken from the emulator's bookkeeping.
 from __future__ import annotations
 
 import json
+import socket
 import threading
 import time
 import urllib.request
@@ -66,6 +67,39 @@ def wait_for(condition, what="condition"):
     while not condition():
         assert time.monotonic() < deadline, f"{what} not reached within {TIMEOUT} s"
         time.sleep(0.02)
+
+
+class GarbageServer:
+    """A TCP server on 127.0.0.1 that answers every connection with bytes that are not HTTP."""
+
+    def __init__(self, reply=b"garbage\r\n\r\n"):
+        self.reply = reply
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self.connections = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self):
+        while not self._stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            with conn:
+                self.connections += 1
+                try:
+                    conn.recv(65536)
+                    conn.sendall(self.reply)
+                except OSError:
+                    pass
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(TIMEOUT)
+        self.sock.close()
 
 
 class Truth:

@@ -11,6 +11,7 @@ from drivers.phone.phyphox import PhyphoxSource
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, PhyphoxEmulator
 from tests.test_phone_emulators import (
+    GarbageServer,
     Running,
     Truth,
     check_against_truth,
@@ -140,3 +141,14 @@ def test_nobody_listening_and_options():
     for bad in ({"port": 0}, {"gyro": None}, {"gyro": ("a", "b", "c")}, {"acc": ("a", "b", "c", "d&e")}):
         with pytest.raises((ValueError, TypeError)):
             PhyphoxSource("127.0.0.1", **{"port": 8080, **bad})
+
+
+def test_a_garbled_reply_is_an_error_not_a_crash():
+    server = GarbageServer()
+    try:
+        source = PhyphoxSource("127.0.0.1", server.port)
+        with Running(source):
+            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
+        assert source.status()["last_error"] and source.status()["samples"] == 0
+    finally:
+        server.close()

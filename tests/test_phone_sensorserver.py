@@ -11,6 +11,7 @@ from drivers.phone.sensorserver import SensorServerSource, sensorserver_path
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, SensorServerEmulator
 from tests.test_phone_emulators import (
+    GarbageServer,
     Running,
     Truth,
     check_against_truth,
@@ -130,3 +131,14 @@ def test_gyro_only_subscription(emulator):
         wait_for(lambda: len(run.samples) >= 100, "samples")
     assert all(s.acc is None and s.mag is None for s in run.samples)
     assert source.status()["merge"]["events"]["acc"] == 0
+
+
+def test_a_garbled_reply_is_an_error_not_a_crash():
+    server = GarbageServer()
+    try:
+        source = SensorServerSource("127.0.0.1", server.port)
+        with Running(source):
+            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
+        assert source.status()["last_error"] and source.status()["samples"] == 0
+    finally:
+        server.close()

@@ -14,14 +14,16 @@ Buffer names depend on the experiment; the defaults (gyrX/gyrY/gyrZ/gyr_time,
 accX/accY/accZ/acc_time, magX/magY/magZ/mag_time) are an experiment with all three sensors;
 pass ``gyro=("x", "y", "z", "t")``-style tuples for others. Times are seconds since the
 experiment's start. Units: phyphox reports gyro rad/s, "acceleration with g" m/s^2
-(gravity included, the sign of Android's accelerometer on both platforms: phyphox converts
-iOS readings) and magnetometer uT, so nothing is converted (an experiment built on
-"linear acceleration" gives acc without gravity: do not use one for fusion).
+(gravity included) and magnetometer uT, so nothing is converted. On iOS phyphox is
+understood to convert Core Motion's g and sign to Android's m/s^2 convention (a phone lying
+flat reads +9.81 on z); that is not verified on a device here: check the sign once with the
+phone flat. An experiment built on "linear acceleration" gives acc without gravity: do not
+use one for fusion.
 
 Robustness: a response that is not JSON, lacks ``buffer``, or has a group whose buffers are
 missing, not lists, or of unequal length counts as ``malformed`` (the group's T does not
-advance, so nothing is lost); a ``null`` value (phyphox's NaN) is dropped by the merger as
-non-finite. A connection error, HTTP error or timeout (each request bounded by
+advance, so nothing is lost; nor does T ever move back); a ``null`` value (phyphox's NaN) is dropped by the merger as
+non-finite. A connection error, HTTP error, garbled HTTP reply or timeout (each request bounded by
 ``TIMEOUT``) disconnects; polling resumes with exponential backoff and continues from T,
 so data recorded meanwhile is fetched on return. A new ``status.session`` (the experiment
 was cleared or restarted: its times start again) resets T and rebases the time.
@@ -29,6 +31,7 @@ was cleared or restarted: its times start again) resets T and rebases the time.
 
 from __future__ import annotations
 
+import http.client
 import json
 import math
 import threading
@@ -151,7 +154,7 @@ class PhyphoxSource(Source):
         try:
             with self._opener.open(self.request_url(), timeout=self.TIMEOUT) as response:
                 body = response.read()
-        except (urllib.error.URLError, OSError, ValueError) as exc:  # HTTPError is a URLError
+        except (urllib.error.URLError, http.client.HTTPException, OSError, ValueError) as exc:  # HTTPError: URLError
             self.last_error = f"{self.host}:{self.port}: {getattr(exc, 'reason', None) or exc}"
             if self.connected:
                 self._lost = True
