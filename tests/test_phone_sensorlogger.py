@@ -52,7 +52,7 @@ def test_a_documented_android_batch():
     assert a.gyr == Vec3(0.1, 0.2, 0.3) and b.gyr == Vec3(0.4, 0.5, 0.6)
     assert a.acc == b.acc == Vec3(0.0, 0.1, 9.8) and a.mag == Vec3(20.0, 5.0, -40.0)
     status = source.status()
-    assert status["reference"] == {"t": 0.002, "q": [1.0, 0.0, 0.0, 0.0]}
+    assert status["reference"] == {"t": 0.002, "q": [1.0, 0.0, 0.0, 0.0], "frame": "ENU"}
     assert status["session"] == "s1" and status["device"] == "d1" and status["entries_ignored"] == 1
     json.dumps(status)
 
@@ -76,6 +76,9 @@ def test_pushed_batches_equal_the_simulator(platform, standardised, split):
     assert k0 == 0
     assert integration_error(run.samples, truth, k0) < 1e-9
     assert source.status()["acc_without_gravity"] == 0 and source.status()["missed_batches"] == 0
+    t_acc, _, q_acc = truth.data["acc"]
+    j = int(np.searchsorted(t_acc, 3.0, side="right")) - 1  # the last orientation entry pushed
+    np.testing.assert_allclose(source.status()["reference"]["q"], q_acc[j], rtol=0, atol=1e-15)
 
 
 def test_the_platform_option_decides_the_acceleration_sign():

@@ -15,7 +15,9 @@ stop)`` turns what was queued into Samples. Entries used (others, e.g.
   ``totalacceleration`` has been seen in the session, ``accelerometer`` (gravity removed)
   plus the latest ``gravity`` entry no more than ``max_age`` away;
 * ``magnetometer`` x, y, z uT;
-* ``orientation`` qw, qx, qy, qz: the app's own estimate, exposed as ``status()["reference"]``.
+* ``orientation`` qw, qx, qy, qz: the app's own estimate, exposed as ``status()["reference"]``
+  = {"t": s, "q": [w, x, y, z], "frame": ...} (ENU on Android; on iOS Apple's attitude frame,
+  passed on as is, as the export reader does).
 
 Platform, the same rule as the export reader (drivers.logs.sensorlogger): Android axes and
 signs are imutrack's; on iOS with the app's "Standardise Units & Frames" option off (its
@@ -83,6 +85,8 @@ class SensorLoggerPushSource(Source):
         self.platform = platform
         self.standardised = bool(standardised)
         self._acc_sign = -1.0 if platform == "ios" and not standardised else 1.0
+        # as the export reader labels Orientation.csv
+        self._reference_frame = "ENU" if platform == "android" else "iOS attitude frame as sent (not verified ENU)"
         self.max_age = max_age
         self.max_queued = max_queued
         self._stream = SampleStream(max_age)
@@ -227,7 +231,7 @@ class SensorLoggerPushSource(Source):
             elif name == "magnetometer":
                 stream.event("mag", t, v, sink)
             elif name == "orientation":
-                self.reference = {"t": t, "q": list(v)}
+                self.reference = {"t": t, "q": list(v), "frame": self._reference_frame}
 
 
 def _parse_body(body):
