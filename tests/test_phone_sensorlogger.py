@@ -275,8 +275,11 @@ def test_real_http_posts_from_the_pusher():
 
 
 def test_options():
-    with pytest.raises(ValueError):
-        SensorLoggerPushSource(platform="windows")
+    for bad in ({"platform": "windows"}, {"max_queued": 0}, {"max_queued": 1.5}):
+        with pytest.raises(ValueError):
+            SensorLoggerPushSource(**bad)
+    lone = SensorLoggerPushSource(max_queued=2)
+    assert lone.accept({"payload": [{"name": "gyroscope", "time": k, "values": xyz(0, 0, 0)} for k in range(5)]})["ok"]
     source = SensorLoggerPushSource(platform="ios", standardised=True)
     assert source.name == "sensorlogger:?platform=ios&standardised=true"
     assert source.sensors == {"gyr", "acc", "mag"} and not source.status()["live"]

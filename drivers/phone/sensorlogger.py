@@ -34,8 +34,8 @@ skips ahead counts the missing batches (``missed_batches``).
 ``accept`` rejects, with a reason and without raising: a body that is not JSON or not an
 object, a ``payload`` that is not a list, and each entry that is not an object, has no
 string ``name``, a ``time`` that is not an integer ns, or values that are missing, not
-numbers or not finite; the good entries of the batch are kept. When more than
-``max_queued`` entries wait (``run`` is not keeping up or not running) the batch is refused
+numbers or not finite; the good entries of the batch are kept. When entries are waiting and this batch would make
+more than ``max_queued`` (``run`` is not keeping up or not running) the batch is refused
 (``reason`` says so; the endpoint should answer 503).
 """
 
@@ -82,6 +82,8 @@ class SensorLoggerPushSource(Source):
                  max_queued: int = 100_000) -> None:
         if platform not in ("android", "ios"):
             raise ValueError(f"platform must be 'android' or 'ios', got {platform!r}")
+        if isinstance(max_queued, bool) or not isinstance(max_queued, int) or max_queued < 1:
+            raise ValueError(f"max_queued must be a positive integer, got {max_queued!r}")
         self.platform = platform
         self.standardised = bool(standardised)
         self._acc_sign = -1.0 if platform == "ios" and not standardised else 1.0
@@ -138,7 +140,7 @@ class SensorLoggerPushSource(Source):
             return {"ok": False, "error": "bad_body", "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason}
         session, device, message_id, entries, rejected, ignored, entry_reason = batch
         with self._ready:
-            if self._queued + len(entries) > self.max_queued:
+            if self._queued and self._queued + len(entries) > self.max_queued:
                 self.refused_batches += 1
                 self.last_error = "queue full: the source is not consuming batches"
                 return {"ok": False, "error": "queue_full", "accepted": 0, "rejected": 0, "ignored": 0,
