@@ -102,6 +102,72 @@ class GarbageServer:
         self.sock.close()
 
 
+class FreezingProxy:
+    """A TCP relay on 127.0.0.1 to ``port``; ``frozen`` stops relaying bytes with every socket left open.
+
+    That is a phone that left the network without closing anything (Wi-Fi out of range).
+    """
+
+    def __init__(self, port):
+        self.upstream = port
+        self.frozen = False
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.sock.settimeout(0.1)
+        self.port = self.sock.getsockname()[1]
+        self._stop = threading.Event()
+        self._sockets = []
+        self._threads = [threading.Thread(target=self._accept, daemon=True)]
+        self._threads[0].start()
+
+    def _accept(self):
+        while not self._stop.is_set():
+            try:
+                client, _ = self.sock.accept()
+            except TimeoutError:
+                continue
+            try:
+                server = socket.create_connection(("127.0.0.1", self.upstream), timeout=TIMEOUT)
+            except OSError:
+                client.close()
+                continue
+            self._sockets += [client, server]
+            for a, b in ((client, server), (server, client)):
+                thread = threading.Thread(target=self._pump, args=(a, b), daemon=True)
+                thread.start()
+                self._threads.append(thread)
+
+    def _pump(self, src, dst):
+        src.settimeout(0.05)
+        while not self._stop.is_set():
+            if self.frozen:
+                time.sleep(0.02)
+                continue
+            try:
+                data = src.recv(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                break
+            if not data:
+                break
+            try:
+                dst.sendall(data)
+            except OSError:
+                break
+        for s in (src, dst):
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+
+    def close(self):
+        self._stop.set()
+        for thread in self._threads:
+            thread.join(TIMEOUT)
+        for s in self._sockets + [self.sock]:
+            s.close()
+
+
 class Truth:
     """The simulated phone's sensors over ``duration`` s, rebuilt independently of the emulator."""
 

@@ -11,6 +11,7 @@ from drivers.phone.phyphox import PhyphoxSource
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, PhyphoxEmulator
 from tests.test_phone_emulators import (
+    FreezingProxy,
     GarbageServer,
     Running,
     Truth,
@@ -152,3 +153,22 @@ def test_a_garbled_reply_is_an_error_not_a_crash():
         assert source.status()["last_error"] and source.status()["samples"] == 0
     finally:
         server.close()
+
+
+def test_a_phone_gone_silent_times_out_and_resumes(emulator):
+    proxy = FreezingProxy(emulator.port)
+    source = PhyphoxSource("127.0.0.1", proxy.port)
+    source.TIMEOUT = 0.3  # s, short for the test
+    try:
+        with Running(source) as run:
+            wait_for(lambda: len(run.samples) >= 50, "first samples")
+            proxy.frozen = True
+            wait_for(lambda: not source.status()["connected"], "timeout noticed")
+            assert "timed out" in source.status()["last_error"]
+            proxy.frozen = False
+            count = len(run.samples)
+            wait_for(lambda: len(run.samples) >= count + 100 and source.status()["reconnects"] >= 1, "resumed")
+        truth = Truth(emulator.sensors, emulator.sensors.now() + 1.0)
+        check_against_truth(list(run.samples), truth)  # caught up: nothing lost
+    finally:
+        proxy.close()

@@ -11,6 +11,7 @@ from drivers.phone.sensorserver import SensorServerSource, sensorserver_path
 from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, SensorServerEmulator
 from tests.test_phone_emulators import (
+    FreezingProxy,
     GarbageServer,
     Running,
     Truth,
@@ -142,3 +143,21 @@ def test_a_garbled_reply_is_an_error_not_a_crash():
         assert source.status()["last_error"] and source.status()["samples"] == 0
     finally:
         server.close()
+
+
+def test_a_phone_gone_silent_is_found_by_keepalive_and_resumes(emulator):
+    proxy = FreezingProxy(emulator.port)
+    source = SensorServerSource("127.0.0.1", proxy.port)
+    source.PING_INTERVAL = 0.2  # s, short for the test
+    source.PING_TIMEOUT = 0.5
+    try:
+        with Running(source) as run:
+            wait_for(lambda: len(run.samples) >= 50, "first samples")
+            proxy.frozen = True  # the phone left the Wi-Fi: no FIN, no data, no pong
+            wait_for(lambda: not source.status()["connected"], "keepalive noticed")
+            assert "lost" in source.status()["last_error"]
+            proxy.frozen = False
+            count = len(run.samples)
+            wait_for(lambda: len(run.samples) >= count + 100 and source.status()["reconnects"] >= 1, "resumed")
+    finally:
+        proxy.close()

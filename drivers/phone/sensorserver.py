@@ -19,7 +19,8 @@ lost. Only the first three entries of ``values`` are read. Events become Samples
 Robustness: a message that is not JSON, not an object, lacks ``values``/``timestamp``/
 ``type``, or has wrong types, counts as ``malformed``; an unknown ``type`` as ``ignored``;
 neither raises. ``recv`` waits at most ``RECV_TIMEOUT`` so ``run`` returns promptly after
-``stop``. When the phone goes away (connection closed or refused, timeouts) the source
+``stop``. When the phone goes away (connection closed or refused, timeouts, or keepalive
+pings unanswered for ``PING_TIMEOUT`` s: a phone that left the Wi-Fi without closing) the source
 is disconnected and reconnects with exponential backoff (``BACKOFF_MIN`` ..
 ``BACKOFF_MAX`` s); each reconnect restarts the merger and rebases the time guard.
 """
@@ -64,6 +65,8 @@ class SensorServerSource(Source):
     OPEN_TIMEOUT = 3.0  # s, bound of the connection handshake
     BACKOFF_MIN = 0.1  # s
     BACKOFF_MAX = 2.0  # s
+    PING_INTERVAL = 5.0  # s between keepalive pings: a phone gone without closing (Wi-Fi lost) ...
+    PING_TIMEOUT = 5.0  # s ... is declared lost this long after an unanswered ping
 
     def __init__(self, host: str, port: int = 8080, *, sensors=("gyr", "acc", "mag"), max_age: float = 0.1) -> None:
         if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
@@ -76,7 +79,8 @@ class SensorServerSource(Source):
         self.host = host
         self.port = port
         types = [t for t, k in SENSOR_TYPES.items() if k in wanted]
-        self.url = f"ws://{host}:{port}{sensorserver_path(types)}"
+        netloc = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"  # an IPv6 literal in brackets
+        self.url = f"ws://{netloc}{sensorserver_path(types)}"
         self._wanted = wanted
         self._stream = SampleStream(max_age)
         self._ns0: int | None = None
@@ -151,7 +155,8 @@ class SensorServerSource(Source):
         sock = None
         try:
             sock = socket.create_connection((self.host, self.port), timeout=self.OPEN_TIMEOUT)
-            ws = connect(self.url, sock=sock, open_timeout=self.OPEN_TIMEOUT, close_timeout=1.0, compression=None)
+            ws = connect(self.url, sock=sock, open_timeout=self.OPEN_TIMEOUT, close_timeout=1.0, compression=None,
+                         ping_interval=self.PING_INTERVAL, ping_timeout=self.PING_TIMEOUT)
         except (WebSocketException, OSError) as exc:  # TimeoutError is an OSError
             if sock is not None:
                 sock.close()
