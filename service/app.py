@@ -8,6 +8,7 @@
     POST /tare         ?kind=heading: the current heading becomes zero;
                        ?kind=full: the current orientation becomes the identity
     DELETE /tare       remove the tare offset
+    POST /push/sensorlogger   Sensor Logger's HTTP push (source sensorlogger:)
     GET /docs          the OpenAPI page
 
 The orientation document is rendered once per estimator update, so a request
@@ -22,9 +23,11 @@ from importlib import resources
 
 from typing import Literal
 
-from fastapi import FastAPI, Query
+from fastapi import FastAPI, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
+
+from drivers.phone.sensorlogger import SensorLoggerPushSource
 
 from .state import EULER_CONVENTION
 from .tracker import Tracker
@@ -158,6 +161,24 @@ def create_app(tracker: Tracker) -> FastAPI:
         """Remove the tare offset: the output is in the estimator's frame again."""
         tracker.command(lambda estimator: estimator.clear_tare())
         return orientation_response()
+
+    @app.post(
+        "/push/sensorlogger",
+        responses={
+            200: {"description": "batch accepted: counts of entries accepted, rejected, ignored"},
+            400: {"description": "not a Sensor Logger batch"},
+            409: {"description": "the service is not running a sensorlogger: source"},
+            503: {"description": "the queue is full: the batch was refused"},
+        },
+    )
+    async def push_sensorlogger(request: Request) -> JSONResponse:
+        """Sensor Logger posts its JSON batches here (set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger)."""
+        source = tracker.source
+        if not isinstance(source, SensorLoggerPushSource):
+            return JSONResponse({"ok": False, "error": "not_sensorlogger", "reason": f"the source is {source.name}; serve --source sensorlogger:"}, status_code=409)
+        result = source.accept(await request.body())
+        status = 200 if result["ok"] else {"bad_body": 400, "queue_full": 503}.get(result["error"], 400)
+        return JSONResponse(result, status_code=status)
 
     @app.get("/health")
     async def health() -> dict:

@@ -8,6 +8,11 @@
     serial:///dev/ttyUSB0?baud=115200&protocol=auto
                                           a serial IMU (protocols: drivers.protocols; more
                                           options in drivers.url)
+    sensorserver://PHONE:8080             the Android app SensorServer (WebSocket)
+    phyphox://PHONE:8080                  phyphox's remote access (REST polling)
+    sensorlogger:?platform=android        Sensor Logger's HTTP push: the phone POSTs to
+                                          this service's /push/sensorlogger
+(phone URL options: drivers.phone.url)
 """
 
 from __future__ import annotations
@@ -80,7 +85,23 @@ def _open_serial(target: str, options: dict[str, str], url: str) -> Source:
         raise SourceUrlError(str(exc)) from None
 
 
-_OPENERS = {"sim": _open_sim, "replay": _open_replay, "serial": _open_serial}
+def _open_phone(target: str, options: dict[str, str], url: str) -> Source:
+    from drivers.phone.url import open_phone_source
+
+    try:
+        return open_phone_source(url)
+    except ValueError as exc:
+        raise SourceUrlError(str(exc)) from None
+
+
+_OPENERS = {
+    "sim": _open_sim,
+    "replay": _open_replay,
+    "serial": _open_serial,
+    "sensorserver": _open_phone,
+    "phyphox": _open_phone,
+    "sensorlogger": _open_phone,
+}
 
 
 def open_source(url: str) -> Source:

@@ -74,6 +74,14 @@ def _platform(bundle: Bundle) -> tuple[str, str]:
     return row.get("platform", ""), row.get("device name", "")
 
 
+def acceleration_sign(platform: str, standardised: bool) -> float:
+    """Factor that brings Sensor Logger acceleration to the Android/imutrack sign.
+
+    iOS reports acceleration with the opposite sign unless the app's "Standardise Units
+    & Frames" option is on; Android (and standardised iOS) already match."""
+    return -1.0 if platform.strip().lower() == "ios" and not standardised else 1.0
+
+
 def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, gap_periods: float = 2.0) -> Recording:
     """Read a Sensor Logger export (folder, zip, or its Gyroscope.csv's folder)."""
     bundle = Bundle(path)
@@ -110,7 +118,7 @@ def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, g
             notes.append("acc = Accelerometer + Gravity (no TotalAcceleration.csv)")
         elif user is not None:
             notes.append("Accelerometer.csv excludes gravity and there is no Gravity.csv: acc not used")
-    if acc is not None and ios and not standardised:
+    if acc is not None and acceleration_sign(platform, standardised) < 0.0:
         acc = -acc
         notes.append("iOS acceleration negated to the Android/imutrack sign (standardised=False)")
     mag_stream = stream("Magnetometer.csv", _XYZ)

@@ -48,6 +48,7 @@ from collections import deque
 
 from orientation.sample import Vec3
 
+from ..logs.sensorlogger import acceleration_sign
 from ..source import Sink, Source
 from .stream import SampleStream, nanoseconds, real
 
@@ -86,7 +87,7 @@ class SensorLoggerPushSource(Source):
             raise ValueError(f"max_queued must be a positive integer, got {max_queued!r}")
         self.platform = platform
         self.standardised = bool(standardised)
-        self._acc_sign = -1.0 if platform == "ios" and not standardised else 1.0
+        self._acc_sign = acceleration_sign(platform, standardised)
         # as the export reader labels Orientation.csv
         self._reference_frame = "ENU" if platform == "android" else "iOS attitude frame as sent (not verified ENU)"
         self.max_age = max_age

@@ -1,0 +1,95 @@
+"""`imutrack serve` on each phone app, emulated on 127.0.0.1: the served orientation is the phone's.
+
+The emulated phone lies still in a tilted, turned attitude q_true (ideal sensors), so a
+marg estimate must find q_true itself: the accelerometer and magnetometer units, signs
+and pairing with the gyro all have to be right for that.
+"""
+
+import json
+import math
+import urllib.error
+import urllib.request
+
+import pytest
+
+from orientation import quaternion as quat
+from orientation.fusion import FusionFilter
+from service.app import create_app
+from service.sources import SourceUrlError, open_source
+from service.tracker import Tracker
+from simulator.imu import ImuSpec
+from simulator.phone import PhoneSensors, PhyphoxEmulator, SensorLoggerPusher, SensorServerEmulator
+from simulator.profiles import Static
+
+from .serving import get_json, running_server, wait_for
+
+Q_TRUE = quat.from_euler_zyx([-2.0, 0.4, -0.6])
+
+
+def phone():
+    return PhoneSensors(Static(Q_TRUE), spec=ImuSpec.ideal(), speed=4.0)
+
+
+def served_attitude(url: str, minimum_samples: int = 400) -> dict:
+    return wait_for(
+        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > minimum_samples else None)(get_json(url + "/orientation")),
+        what=f"{minimum_samples} samples",
+    )
+
+
+def angle_to_truth(doc) -> float:
+    return math.degrees(quat.angle_between([doc["quaternion"][c] for c in "wxyz"], Q_TRUE))
+
+
+@pytest.mark.parametrize("app", ["sensorserver", "phyphox"])
+def test_phone_apps_the_service_connects_to(app):
+    emulator = (SensorServerEmulator if app == "sensorserver" else PhyphoxEmulator)(phone()).start()
+    try:
+        tracker = Tracker(open_source(f"{app}://127.0.0.1:{emulator.port}"), FusionFilter())
+        with running_server(create_app(tracker)) as url:
+            doc = served_attitude(url)
+            _, health = get_json(url + "/health")
+    finally:
+        emulator.stop()
+    assert doc["mode"] == "marg" and doc["source"] == app
+    assert angle_to_truth(doc) < 0.5
+    assert health["source"]["connected"] is True and health["samples"]["dropped_total"] == 0
+
+
+def post(url: str, body: bytes) -> tuple[int, dict]:
+    request = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
+    try:
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return response.status, json.loads(response.read())
+    except urllib.error.HTTPError as error:
+        return error.code, json.loads(error.read())
+
+
+def test_sensor_logger_pushes_to_the_service():
+    tracker = Tracker(open_source("sensorlogger:?platform=android"), FusionFilter())
+    with running_server(create_app(tracker)) as url:
+        pusher = SensorLoggerPusher(url + "/push/sensorlogger", phone(), interval=0.1).start()
+        try:
+            doc = served_attitude(url)
+        finally:
+            pusher.stop()
+        status, answer = post(url + "/push/sensorlogger", b"{not json")
+        assert status == 400 and answer["error"] == "bad_body"
+        _, health = get_json(url + "/health")
+    assert doc["mode"] == "marg" and doc["source"] == "sensorlogger"
+    assert angle_to_truth(doc) < 0.5
+    assert health["source"]["bad_batches"] == 1 and health["source"]["batches"] > 5
+
+
+def test_push_endpoint_refuses_when_the_source_is_not_sensor_logger():
+    from .test_service import SilentSource
+
+    with running_server(create_app(Tracker(SilentSource(), FusionFilter()))) as url:
+        status, answer = post(url + "/push/sensorlogger", b'{"payload": []}')
+    assert status == 409 and answer["error"] == "not_sensorlogger"
+
+
+@pytest.mark.parametrize("bad", ["sensorserver://", "phyphox://host:notaport", "sensorlogger:?platform=windows"])
+def test_bad_phone_urls_are_clear_errors(bad):
+    with pytest.raises(SourceUrlError):
+        open_source(bad)
