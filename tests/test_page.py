@@ -60,6 +60,11 @@ def test_page_shows_the_live_orientation(tmp_path):
                         return n + m; })()""",
         )
         assert drawn > 1000
+        # The page's own rotation (what the 3D view draws) is the sandwich q v q*.
+        rng = np.random.default_rng(0)
+        for q, v in zip(quat.normalize(rng.normal(size=(5, 4))), rng.normal(size=(5, 3))):
+            drawn_v = page_value(browser, f"rotate({q.tolist()}, {v.tolist()})")
+            assert np.allclose(drawn_v, quat.rotate(q, v), atol=1e-12)
         (tmp_path / "page.png").write_bytes(browser.screenshot())
 
 
