@@ -10,7 +10,8 @@ is before it (``backward``) is dropped, so no zero or negative dt reaches the es
 a step longer than ``gap_factor`` median periods (``gaps``) is passed on but counted; a row
 with a non-finite time or gyro (``invalid``) is dropped. With ``loop=True`` playback
 rewinds at the end, and the times of pass n are offset by n * (duration + one period) so
-they keep increasing. ``status()["drops"]`` counts samples the sink refused.
+they keep increasing. A sample the sink refuses (the estimator's buffer is full) is
+offered again after ``RETRY_S``, counted in ``status()["waits"]``: a file loses nothing.
 """
 
 from __future__ import annotations
@@ -58,6 +59,7 @@ class ReplaySource(Source):
     """
 
     kind = "replay"
+    RETRY_S = 0.001  # s between offers of a refused sample
 
     def __init__(
         self,
@@ -101,7 +103,7 @@ class ReplaySource(Source):
         self.duration = float(t[-1] - t[0]) if len(t) else 0.0
         self.position = 0
         self.loops = 0
-        self.drops = 0
+        self.waits = 0
         self.delivered = 0
         self._live = False
         self._ended = False
@@ -157,10 +159,14 @@ class ReplaySource(Source):
                         if stop.is_set():
                             return
                     self.position = k + 1
-                    if sink(self._sample(k, offset)):
-                        self.delivered += 1
-                    else:
-                        self.drops += 1
+                    sample = self._sample(k, offset)
+                    # A file can wait for a busy estimator (a device could not): a refused
+                    # sample is offered again, so nothing is lost even at speed=max.
+                    while not sink(sample):
+                        self.waits += 1
+                        if stop.wait(self.RETRY_S):
+                            return
+                    self.delivered += 1
                 if not self.loop:
                     self._ended = True
                     return
@@ -181,7 +187,7 @@ class ReplaySource(Source):
             "loop": self.loop,
             "loops": self.loops,
             "delivered": self.delivered,
-            "drops": self.drops,
+            "waits": self.waits,
             "faults": dict(self.faults),
             "skipped_rows": meta.get("skipped_rows", 0),
             "ended": self._ended,

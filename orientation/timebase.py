@@ -12,10 +12,11 @@ every fault by kind so it can be reported:
 * repeat (dt = 0) and small backward step: the sample is dropped (None), the time
   base does not move;
 * backward jump larger than ``resync_s`` (a clock reset): the time base is moved to
-  the new clock and the sample integrated over one typical period;
-* gap (dt > ``max_gap_s``): samples were lost; the sample is integrated over one
-  typical period rather than the whole gap, whose true motion is unknown
-  (dt = 0 when no period is known yet).
+  the new clock and the sample used with dt = 0;
+* gap (dt > ``max_gap_s``): samples were lost and the motion in between is unknown,
+  so nothing is integrated over it: dt = 0 (the sample still corrects the estimate).
+  The fusion filter treats a longer interval the same way offline (FusionParams.max_dt),
+  so a log gives the same result replayed live and processed as a whole.
 
 The typical period is a running mean of accepted steps (seeded with the nominal
 period when one is given). Times in seconds.
@@ -36,7 +37,7 @@ class StepClock:
     #: Weight of a new step in the running period estimate.
     _PERIOD_GAIN = 0.01
 
-    def __init__(self, nominal_period_s: float | None = None, max_gap_s: float = 0.25, resync_s: float = 1.0) -> None:
+    def __init__(self, nominal_period_s: float | None = None, max_gap_s: float = 0.5, resync_s: float = 1.0) -> None:
         self.max_gap_s = max_gap_s
         self.resync_s = resync_s
         self.period = nominal_period_s
@@ -71,10 +72,10 @@ class StepClock:
                 return None
             self.resyncs += 1
             self.t_last = t
-            return self.period or 0.0
+            return 0.0
         self.t_last = t
         if dt > self.max_gap_s:
             self.gaps += 1
-            return self.period or 0.0
+            return 0.0
         self.period = dt if self.period is None else self.period + self._PERIOD_GAIN * (dt - self.period)
         return dt

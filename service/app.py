@@ -24,6 +24,7 @@ from importlib import resources
 from typing import Literal
 
 from fastapi import FastAPI, Query, Request
+from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
 
@@ -56,14 +57,15 @@ class DiagnosticsModel(BaseModel):
     gyro_bias_sigma_rad_s: list[float] = Field(description="its standard deviation per axis, rad/s")
     rest: bool = Field(description="the device is at rest")
     mag_disturbed: bool = Field(description="a magnetic disturbance is being rejected")
-    acc_rejected: bool = Field(description="the last accelerometer reading was rejected")
+    acc_rejected: bool = Field(description="the last accelerometer reading was rejected (only with the acc_max_dev gate on; off by default)")
 
 
 class OrientationModel(BaseModel):
     t: float = Field(description="time of the last sample, s, on the source's clock")
     quaternion: QuaternionModel
     euler_deg: EulerModel
-    frame: str = Field(description="earth frame: ENU (x east, y north, z up)")
+    frame: str = Field(description="what the quaternion maps into: ENU (x east, y north, z up) in marg mode; "
+                       "'ENU tilt, heading from start' (imu), 'start' (gyro), 'tare' or '..., heading tared' after a tare")
     mode: str = Field(description="estimator mode: gyro, imu or marg")
     absolute: str = Field(description="what the mode makes absolute")
     source: str = Field(description="source kind")
@@ -78,6 +80,8 @@ _ESTIMATE_RESPONSES = {
 }
 
 
+#: Largest Sensor Logger batch accepted (the app sends far less: about 1 s of sensor data).
+_MAX_PUSH_BYTES = 8 * 1024 * 1024
 _PAGE = resources.files("service").joinpath("static/index.html").read_text(encoding="utf-8")
 _NO_CACHE = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
 #: An SSE comment line is sent after this many seconds without an estimate, so
@@ -168,6 +172,7 @@ def create_app(tracker: Tracker) -> FastAPI:
             200: {"description": "batch accepted: counts of entries accepted, rejected, ignored"},
             400: {"description": "not a Sensor Logger batch"},
             409: {"description": "the service is not running a sensorlogger: source"},
+            413: {"description": "the batch is larger than 8 MiB"},
             503: {"description": "the queue is full: the batch was refused"},
         },
     )
@@ -176,7 +181,13 @@ def create_app(tracker: Tracker) -> FastAPI:
         source = tracker.source
         if not isinstance(source, SensorLoggerPushSource):
             return JSONResponse({"ok": False, "error": "not_sensorlogger", "reason": f"the source is {source.name}; serve --source sensorlogger:"}, status_code=409)
-        result = source.accept(await request.body())
+        body = bytearray()
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > _MAX_PUSH_BYTES:
+                return JSONResponse({"ok": False, "error": "too_large", "reason": f"a batch is at most {_MAX_PUSH_BYTES} bytes"}, status_code=413)
+        # Parsing a batch takes milliseconds: off the event loop, so streams and requests go on.
+        result = await run_in_threadpool(source.accept, bytes(body))
         status = 200 if result["ok"] else {"bad_body": 400, "queue_full": 503}.get(result["error"], 400)
         return JSONResponse(result, status_code=status)
 

@@ -1,6 +1,6 @@
 """The published orientation: computed once per update, read by every request.
 
-``render_orientation`` turns the estimator's output into the JSON document that
+``OrientationState.render`` turns the estimator's output into the JSON document that
 ``GET /orientation`` returns, as bytes, so a request only hands over a reference.
 
 Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
@@ -9,7 +9,7 @@ Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
      "quaternion": {"w": .., "x": .., "y": .., "z": ..},
      "euler_deg": {"roll": .., "pitch": .., "yaw": ..,
                    "convention": "ZYX intrinsic (yaw, pitch, roll)"},
-     "frame": "ENU", "mode": "marg", "absolute": "...",   # what the mode makes absolute
+     "frame": "ENU", "mode": "marg", "absolute": "...",   # reference frame; what is absolute
      "source": "sim", "samples": 2469, "rate_hz": 200.0,
      "diagnostics": {"gyro_bias_rad_s": [..], "gyro_bias_sigma_rad_s": [..],
                      "rest": false, "mag_disturbed": false, "acc_rejected": false}}
@@ -45,6 +45,7 @@ class OrientationState:
         q: tuple[float, float, float, float],
         *,
         mode: str,
+        frame: str,
         absolute: str,
         source: str,
         samples: int,
@@ -58,7 +59,7 @@ class OrientationState:
             "t": t,
             "quaternion": {"w": w, "x": x, "y": y, "z": z},
             "euler_deg": {"roll": roll, "pitch": pitch, "yaw": yaw, "convention": EULER_CONVENTION},
-            "frame": "ENU",
+            "frame": frame,
             "mode": mode,
             "absolute": absolute,
             "source": source,

@@ -2,13 +2,14 @@
 
 Two threads: the source's reader (``Source.run``) puts samples into a SampleBuffer;
 the estimator thread drains it, turns timestamps into steps with a StepClock
-(repeats, backward jumps and gaps are counted and never integrated as such),
-steps the estimator, and publishes one OrientationState per drained batch. HTTP
-handlers only read the latest published state.
+(repeats and backward jumps are dropped, gaps longer than the estimator's
+``max_dt`` are not integrated; each is counted), steps the estimator, and publishes
+one OrientationState per drained batch. HTTP handlers only read the latest
+published state and the counters published with it.
 
-Samples with a non-finite gyroscope reading or timestamp are dropped and counted;
-non-finite accelerometer or magnetometer readings are removed from the sample
-(counted) before the estimator sees them.
+The estimator itself skips and counts unusable readings (NaN, infinite, implausibly
+large, zero, gravity-free). Should it still fail on a sample, the failure is
+reported in ``/health``, the estimator restarts, and the service goes on.
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ __all__ = ["Estimator", "Tracker"]
 class Estimator(Protocol):
     """What the tracker needs of an estimator: orientation.fusion.FusionFilter's interface."""
 
+    params: object  # with max_dt (s): longer sample intervals are not integrated
+
     def step(self, sample: Sample, dt: float) -> None: ...
 
     @property
@@ -42,6 +45,9 @@ class Estimator(Protocol):
     @property
     def frame(self) -> str: ...
 
+    @property
+    def reference_frame(self) -> str: ...
+
     def diagnostics(self) -> dict: ...
 
     def reset(self) -> None: ...
@@ -49,10 +55,6 @@ class Estimator(Protocol):
     def tare(self, kind: str) -> None: ...
 
     def clear_tare(self) -> None: ...
-
-
-def _finite(v) -> bool:
-    return math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
 
 
 class Tracker:
@@ -65,26 +67,30 @@ class Tracker:
         self.source = source
         self.estimator = estimator
         self.buffer = SampleBuffer(buffer_capacity)
-        self.clock = StepClock(None if source.nominal_rate_hz is None else 1.0 / source.nominal_rate_hz)
+        rate = source.nominal_rate_hz
+        nominal_period = 1.0 / rate if rate is not None and math.isfinite(rate) and rate > 0.0 else None
+        self.clock = StepClock(nominal_period, max_gap_s=estimator.params.max_dt)
         self.state: OrientationState | None = None
         self.integrated = 0
-        self.invalid_gyro = 0
-        self.invalid_acc = 0
-        self.invalid_mag = 0
         self.source_error: str | None = None
+        self.estimator_error: str | None = None
+        self.estimator_restarts = 0
+        self._estimator_counts: dict = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
-        self._stop = threading.Event()
+        self._last_sample: Sample | None = None
+        self._stop_reading = threading.Event()
+        self._reader_done = threading.Event()
         self._threads: list[threading.Thread] = []
         # Held while the estimator steps, so that a command (reset, tare) from an HTTP
         # handler runs between two batches of samples, never in the middle of one.
         self._estimator_lock = threading.Lock()
-        self._last_sample: Sample | None = None
 
     # -- lifecycle ---------------------------------------------------------------
 
     def start(self) -> None:
         """Start the reader and estimator threads (returns at once)."""
-        self._stop.clear()
+        self._stop_reading.clear()
+        self._reader_done.clear()
         self._threads = [
             threading.Thread(target=self._read, name=f"imutrack-source-{self.source.kind}", daemon=True),
             threading.Thread(target=self._estimate, name="imutrack-estimator", daemon=True),
@@ -93,24 +99,26 @@ class Tracker:
             thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
-        """Stop both threads; samples already accepted are processed first."""
-        self._stop.set()
+        """Stop reading; the estimator processes every sample already accepted, then stops too."""
+        self._stop_reading.set()
         for thread in self._threads:
             thread.join(timeout)
 
     def _read(self) -> None:
         try:
-            self.source.run(self.buffer.put, self._stop)
+            self.source.run(self.buffer.put, self._stop_reading)
         except Exception as exc:  # a broken source must not take the service down
             self.source_error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self._reader_done.set()
 
     def _estimate(self) -> None:
         while True:
-            stopping = self._stop.is_set()
+            reader_done = self._reader_done.is_set()
             samples = self.buffer.drain(timeout=0.05)
             if samples:
                 self.process(samples)
-            elif stopping:
+            elif reader_done:  # nothing can arrive any more, and nothing is left
                 return
 
     # -- the per-sample path -----------------------------------------------------
@@ -118,7 +126,12 @@ class Tracker:
     def process(self, samples: list[Sample]) -> None:
         """Run the estimator over samples (oldest first) and publish the result."""
         with self._estimator_lock:
-            self._process(samples)
+            try:
+                self._process(samples)
+            except Exception as exc:  # never expected; reported, and the service goes on
+                self.estimator_error = f"{type(exc).__name__}: {exc}"
+                self.estimator_restarts += 1
+                self.estimator.reset()
 
     def command(self, action) -> None:
         """Run ``action(estimator)`` between sample batches, then republish the state."""
@@ -128,21 +141,14 @@ class Tracker:
                 self._publish(self._last_sample)
 
     def _process(self, samples: list[Sample]) -> None:
+        step = self.clock.step
+        estimator = self.estimator
         last = None
         for sample in samples:
-            if not _finite(sample.gyr):
-                self.invalid_gyro += 1
-                continue
-            if sample.acc is not None and not _finite(sample.acc):
-                self.invalid_acc += 1
-                sample = Sample(sample.t, sample.gyr, None, sample.mag)
-            if sample.mag is not None and not _finite(sample.mag):
-                self.invalid_mag += 1
-                sample = Sample(sample.t, sample.gyr, sample.acc, None)
-            dt = self.clock.step(sample.t)
+            dt = step(sample.t)
             if dt is None:
                 continue
-            self.estimator.step(sample, dt)
+            estimator.step(sample, dt)
             self.integrated += 1
             last = sample
         if last is None:
@@ -152,17 +158,23 @@ class Tracker:
         self._publish(last)
 
     def _publish(self, last: Sample) -> None:
-        period = self.clock.period
         estimator = self.estimator
+        q = estimator.q
+        if not all(map(math.isfinite, q)):  # the estimator's own guards make this unreachable
+            raise FloatingPointError(f"non-finite orientation {q}")
+        period = self.clock.period
+        diagnostics = estimator.diagnostics()
+        self._estimator_counts = diagnostics["counts"]
         self.state = OrientationState.render(
             last.t,
-            estimator.q,
+            q,
             mode=estimator.mode,
+            frame=estimator.reference_frame,
             absolute=estimator.frame,
             source=self.source.kind,
             samples=self.integrated,
-            rate_hz=None if not period else 1.0 / period,
-            diagnostics=estimator.diagnostics(),
+            rate_hz=1.0 / period if period and math.isfinite(period) else None,
+            diagnostics=diagnostics,
         )
 
     # -- reporting -----------------------------------------------------------------
@@ -175,7 +187,6 @@ class Tracker:
         clock = self.clock.counters()
         dropped = {
             "buffer_overflow": self.buffer.overflowed,
-            "invalid_gyro": self.invalid_gyro,
             "repeated_time": clock["repeated"],
             "backward_time": clock["backwards"],
             "bad_time": clock["bad_time"],
@@ -184,17 +195,17 @@ class Tracker:
             "status": "ok" if live else "degraded",
             "live": live,
             "source": {"kind": self.source.kind, "name": self.source.name, **source_status},
-            "error": self.source_error,
+            "error": self.source_error or self.estimator_error,
             "mode": self.estimator.mode,
-            "estimator": self.estimator.diagnostics()["counts"],
+            # Readings the estimator skipped or rejected, as published with the last state.
+            "estimator": {**self._estimator_counts, "restarts": self.estimator_restarts},
             "samples": {
                 "received": self.buffer.accepted,
                 "integrated": self.integrated,
                 "dropped": dropped,
                 "dropped_total": sum(dropped.values()),
-                "readings_removed": {"acc": self.invalid_acc, "mag": self.invalid_mag},
             },
-            # Integrated over one typical period instead of the full jump:
+            # Used with dt = 0, not integrated over the jump:
             "time_faults": {"gaps": clock["gaps"], "clock_resets": clock["clock_resets"]},
             "last_sample_age_s": age,
         }

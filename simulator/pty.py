@@ -33,14 +33,18 @@ class PtyDevice:
 
     def _open(self) -> None:
         self._master, self._slave = os.openpty()
-        tty.setraw(self._master)
-        tty.setraw(self._slave)
-        os.set_blocking(self._master, False)
-        self.path = os.ttyname(self._slave)
-        if self.link:
-            temporary = f"{self.link}.{os.getpid()}.tmp"
-            os.symlink(self.path, temporary)
-            os.replace(temporary, self.link)  # atomic re-point, like udev
+        try:
+            tty.setraw(self._master)
+            tty.setraw(self._slave)
+            os.set_blocking(self._master, False)
+            self.path = os.ttyname(self._slave)
+            if self.link:
+                temporary = f"{self.link}.{os.getpid()}.tmp"
+                os.symlink(self.path, temporary)
+                os.replace(temporary, self.link)  # atomic re-point, like udev
+        except OSError:
+            self._close()
+            raise
 
     def _close(self) -> None:
         for fd in (self._master, self._slave):

@@ -130,6 +130,10 @@ def test_estimate_reports_bad_files_clearly(tmp_path):
     }
     (tmp_path / "empty.bin").write_bytes(b"\x00\x01garbage")
     cases[tmp_path / "empty.bin"] = "empty.bin"
+    for rate in ("nan", "0", "-200"):
+        bad_rate = tmp_path / f"rate_{rate}.csv"
+        bad_rate.write_text(good.read_text().replace("# rate_hz: 200.0", f"# rate_hz: {rate}"))
+        cases[bad_rate] = "positive number of Hz"
     for path, where in cases.items():
         status, _, err = imutrack("estimate", path, "--compare")
         assert status == 2 and where in err and "Traceback" not in err, err

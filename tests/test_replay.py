@@ -120,11 +120,14 @@ def test_stop_is_honoured_within_one_sleep_slice():
     assert src.status()["live"] is False and src.status()["ended"] is False
 
 
-def test_refused_samples_are_counted_as_drops():
+def test_refused_samples_are_offered_again_until_taken():
+    """A busy estimator refuses; a file waits for it rather than losing samples (speed=max too)."""
     src = ReplaySource(recording(np.arange(10) * 0.01), speed="max")
-    play(src, accept=lambda s: s.gyr.x % 2 == 0)
+    refusals = iter([True, False, False] + [True] * 20)  # refuse the 2nd sample twice
+    got = play(src, accept=lambda s: next(refusals))
     st = src.status()
-    assert st["drops"] == 5 and st["delivered"] == 5
+    assert st["waits"] == 2 and st["delivered"] == 10
+    assert [s.t for _, s in got] == [0.0] + [0.01] * 3 + [round(0.01 * k, 10) for k in range(2, 10)]
 
 
 def test_source_interface_and_reading_a_file(tmp_path):

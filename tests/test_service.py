@@ -71,7 +71,7 @@ def test_served_orientation_follows_the_simulated_truth():
         e = doc["euler_deg"]
         assert np.allclose([e["yaw"], e["pitch"], e["roll"]], [yaw, pitch, roll], atol=1e-9)
         assert e["convention"] == "ZYX intrinsic (yaw, pitch, roll)"
-        assert doc["frame"] == "ENU" and doc["source"] == "sim" and doc["mode"] == "gyro"
+        assert doc["frame"] == "start" and doc["source"] == "sim" and doc["mode"] == "gyro"
         assert math.isclose(doc["rate_hz"], 200.0, rel_tol=1e-6)
     assert second["t"] > first["t"] and second["samples"] > first["samples"]
     assert quat.angle_between([second["quaternion"][c] for c in "wxyz"], [first["quaternion"][c] for c in "wxyz"]) > 0
@@ -103,23 +103,67 @@ def test_bad_samples_are_counted_and_never_reach_the_state():
         [
             Sample(0.00, w),
             Sample(0.01, w),
-            Sample(0.02, Vec3(math.nan, 0.0, 0.0)),  # NaN gyro: dropped
-            Sample(0.02, w, acc=Vec3(math.inf, 0, 9.8)),  # acc removed, sample kept
-            Sample(0.02, w),  # repeated time: dropped
-            Sample(0.015, w),  # backwards: dropped
-            Sample(9.00, w),  # gap: one period integrated
-            Sample(9.01, w),
+            Sample(0.02, Vec3(math.nan, 0.0, 0.0)),  # NaN gyro: its interval is not integrated
+            Sample(0.03, w, acc=Vec3(math.inf, 0, 9.8)),  # the gyro is used, the reading skipped
+            Sample(0.03, w),  # repeated time: dropped
+            Sample(0.025, w),  # backwards: dropped
+            Sample(9.00, w),  # a gap: not integrated over
+            Sample(9.01, Vec3(1e200, 0.0, 0.0)),  # implausibly large: skipped like NaN
+            Sample(9.02, w),
         ]
     )
     health = tracker.health()
     dropped = health["samples"]["dropped"]
-    assert dropped["invalid_gyro"] == 1 and dropped["repeated_time"] == 1 and dropped["backward_time"] == 1
-    assert health["samples"]["readings_removed"]["acc"] == 1
-    assert health["time_faults"]["gaps"] == 1
-    assert tracker.state.samples == 5
-    # 4 steps of 0.01 s at 1 rad/s about z: nothing of the NaN, the repeat or the 9 s gap.
-    expected = quat.from_axis_angle([0, 0, 1], 0.04)
-    assert quat.angle_between(tracker.state.q, expected) < 1e-12
+    assert dropped["repeated_time"] == 1 and dropped["backward_time"] == 1
+    assert health["estimator"]["gyr_bad"] == 2 and health["time_faults"]["gaps"] == 1
+    assert health["error"] is None and health["estimator"]["restarts"] == 0
+    assert tracker.state.samples == 7
+    # 3 steps of 0.01 s at 1 rad/s about z: nothing of the NaN, the huge value, the repeat or the gap.
+    assert quat.angle_between(tracker.state.q, quat.from_axis_angle([0, 0, 1], 0.03)) < 1e-12
+
+
+def test_huge_readings_through_every_estimator_mode_keep_the_service_running():
+    tracker = Tracker(SilentSource(), FusionFilter())
+    big = Vec3(1e300, -1e300, 1e300)
+    samples = [Sample(0.01 * k, Vec3(0.1, 0.0, 0.0), Vec3(0.0, 0.0, 9.81), Vec3(20.0, 0.0, -40.0)) for k in range(50)]
+    samples += [Sample(0.5 + 0.01 * k, big, big, big) for k in range(10)]
+    samples += [Sample(0.6 + 0.01 * k, Vec3(0.1, 0.0, 0.0), Vec3(0.0, 0.0, 9.81), Vec3(20.0, 0.0, -40.0)) for k in range(50)]
+    tracker.process(samples)
+    doc = json.loads(tracker.state.json_bytes)
+    assert all(math.isfinite(doc["quaternion"][c]) for c in "wxyz")
+    counts = tracker.health()["estimator"]
+    assert counts["gyr_bad"] == 10 and counts["acc_invalid"] == 10 and counts["mag_invalid"] == 10
+    assert counts["restarts"] == 0
+
+
+def test_an_estimator_failure_is_reported_and_the_service_goes_on():
+    class Broken(FusionFilter):
+        def step(self, sample, dt):
+            if sample.t == 0.02:
+                raise ZeroDivisionError("boom")
+            super().step(sample, dt)
+
+    tracker = Tracker(SilentSource(), Broken())
+    tracker.process([Sample(0.01 * k, Vec3(0.0, 0.0, 0.1)) for k in range(5)])
+    tracker.process([Sample(0.1 + 0.01 * k, Vec3(0.0, 0.0, 0.1)) for k in range(5)])
+    health = tracker.health()
+    assert "ZeroDivisionError: boom" in health["error"] and health["estimator"]["restarts"] == 1
+    assert tracker.state is not None and tracker.state.t == pytest.approx(0.14)
+
+
+def test_stop_processes_every_accepted_sample():
+    class Burst(SilentSource):
+        """Delivers 500 samples the moment it is asked to stop (a read that was under way)."""
+
+        def run(self, sink, stop):
+            stop.wait()
+            for k in range(500):
+                sink(Sample(0.01 * k, Vec3(0.0, 0.0, 0.0)))
+
+    tracker = Tracker(Burst(), FusionFilter(mode="gyro"))
+    tracker.start()
+    tracker.stop()
+    assert tracker.buffer.accepted == 500 and tracker.integrated == 500
 
 
 def test_source_urls():
@@ -195,15 +239,16 @@ def test_marg_estimate_is_absolute_and_tare_and_reset_work():
         assert math.degrees(quat.angle_between(q, q_true)) < 1.0
         assert set(doc["diagnostics"]) == {"gyro_bias_rad_s", "gyro_bias_sigma_rad_s", "rest", "mag_disturbed", "acc_rejected"}
 
+        assert doc["frame"] == "ENU"
         status, tared = post(url + "/tare?kind=heading")
-        assert status == 200
+        assert status == 200 and tared["frame"] == "ENU, heading tared"
         assert abs(tared["euler_deg"]["yaw"]) < 0.5
         assert math.isclose(tared["euler_deg"]["pitch"], doc["euler_deg"]["pitch"], abs_tol=0.5)
         status, full = post(url + "/tare?kind=full")
-        assert status == 200 and math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
+        assert status == 200 and full["frame"] == "tare" and math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
         assert post(url + "/tare?kind=sideways")[0] == 422
         status, cleared = post(url + "/tare", method="DELETE")
-        assert status == 200 and math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
+        assert status == 200 and cleared["frame"] == "ENU" and math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
 
         status, _ = post(url + "/reset")
         assert status == 200

@@ -93,3 +93,10 @@ def test_push_endpoint_refuses_when_the_source_is_not_sensor_logger():
 def test_bad_phone_urls_are_clear_errors(bad):
     with pytest.raises(SourceUrlError):
         open_source(bad)
+
+
+def test_push_endpoint_refuses_an_oversized_batch():
+    tracker = Tracker(open_source("sensorlogger:"), FusionFilter())
+    with running_server(create_app(tracker)) as url:
+        status, answer = post(url + "/push/sensorlogger", b" " * (9 * 1024 * 1024))
+    assert status == 413 and answer["error"] == "too_large"

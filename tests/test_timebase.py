@@ -25,17 +25,17 @@ def test_repeats_and_small_backward_steps_are_dropped():
     assert clock.counters()["repeated"] == 1 and clock.counters()["backwards"] == 1
 
 
-def test_gap_integrates_one_period_not_the_gap():
+def test_gap_is_not_integrated_over():
     clock = StepClock(nominal_period_s=0.01, max_gap_s=0.25)
     out = steps(clock, [0.0, 0.01, 5.0, 5.01])
-    assert math.isclose(out[2], 0.01) and math.isclose(out[3], 0.01)
+    assert out[2] == 0.0 and math.isclose(out[3], 0.01)
     assert clock.counters()["gaps"] == 1
 
 
 def test_clock_reset_resynchronises():
     clock = StepClock(nominal_period_s=0.01)
     out = steps(clock, [100.0, 100.01, 3.0, 3.01])
-    assert math.isclose(out[2], 0.01) and math.isclose(out[3], 0.01)
+    assert out[2] == 0.0 and math.isclose(out[3], 0.01)
     assert clock.counters()["clock_resets"] == 1
 
 

@@ -285,9 +285,12 @@ def _metadata(lines: list[str], name: str) -> dict:
     meta["notes"] = [meta["notes"]] if "notes" in meta else []
     if "rate_hz" in meta:
         try:
-            meta["rate_hz"] = float(meta["rate_hz"])
+            rate = float(meta["rate_hz"])
         except ValueError:
-            raise LogFormatError(name, f"rate_hz '{meta['rate_hz']}' is not a number") from None
+            rate = math.nan
+        if not (math.isfinite(rate) and rate > 0.0):
+            raise LogFormatError(name, f"rate_hz '{meta['rate_hz']}' is not a positive number of Hz")
+        meta["rate_hz"] = rate
     return meta
 
 

@@ -18,6 +18,7 @@ __all__ = ["FusionFilter"]
 
 _NAN = float("nan")
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
+_REFERENCE_FRAMES = {"gyro": "start", "imu": "ENU tilt, heading from start", "marg": "ENU"}
 
 
 def _unit(q) -> tuple[float, float, float, float]:
@@ -113,6 +114,16 @@ class FusionFilter:
         """Effective mode ("auto" resolved from the sensors seen so far)."""
         s = self._s
         return resolved_mode(self._requested, s[_step.SEEN_ACC] > 0.0, s[_step.SEEN_MAG] > 0.0)
+
+    @property
+    def reference_frame(self) -> str:
+        """Short name of what the output maps into: "ENU" (marg), "ENU tilt, heading from start"
+        (imu) or "start" (gyro); after a tare, "tare" (full) or "..., heading tared"."""
+        tw, tx, ty, tz = self._tare
+        if tx != 0.0 or ty != 0.0:
+            return "tare"
+        name = _REFERENCE_FRAMES[self.mode]
+        return name if tz == 0.0 else f"{name}, heading tared"
 
     @property
     def frame(self) -> str:

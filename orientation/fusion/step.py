@@ -328,9 +328,19 @@ def output(s):
     return cz * w - sz * z, cz * x - sz * y, cz * y + sz * x, cz * z + sz * w
 
 
+#: Largest plausible reading of each sensor, per axis: gyro rad/s (MEMS ranges end near
+#: 70 rad/s), accelerometer m/s^2 (1000 g), magnetometer uT (0.1 T). A reading beyond is
+#: invalid (wrong units, corrupted bytes): skipped and counted like NaN, which also keeps
+#: every square and product in the filter far from overflow.
+GYR_LIMIT = 1.0e3
+ACC_LIMIT = 1.0e4
+MAG_LIMIT = 1.0e5
+
+
 @_jitable
-def finite3(x, y, z):
-    return math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+def plausible3(x, y, z, limit):
+    """All three finite and below ``limit`` in magnitude (NaN compares False)."""
+    return abs(x) < limit and abs(y) < limit and abs(z) < limit
 
 
 # --- the parts of one step ----------------------------------------------------------
@@ -417,7 +427,7 @@ def accept_accelerometer(s, c, ax, ay, az):
     if ax != ax or ay != ay or az != az:
         s[N_ACC_MISSING] += 1.0
         return False
-    if not finite3(ax, ay, az):
+    if not plausible3(ax, ay, az, ACC_LIMIT):
         s[N_ACC_INVALID] += 1.0
         return False
     norm = math.sqrt(ax * ax + ay * ay + az * az)
@@ -587,14 +597,16 @@ def detect_rest(s, c, gx, gy, gz, gyr_ok, dt):
     ly = butterworth(s, RG + 4, c, C_REST_BW, gy)
     lz = butterworth(s, RG + 8, c, C_REST_BW, gz)
     th_g = c[C_REST_TH_GYR] * c[C_REST_TH_GYR]
-    dev_g = (gx - lx) ** 2 + (gy - ly) ** 2 + (gz - lz) ** 2
+    dx, dy, dz = gx - lx, gy - ly, gz - lz
+    dev_g = dx * dx + dy * dy + dz * dz
     still = dev_g < th_g and lx * lx + ly * ly + lz * lz < th_g
     if s[SEEN_ACC] > 0.0:
         ax, ay, az = s[ACC_RAW], s[ACC_RAW + 1], s[ACC_RAW + 2]
         mx = butterworth(s, RA, c, C_REST_BW, ax)
         my = butterworth(s, RA + 4, c, C_REST_BW, ay)
         mz = butterworth(s, RA + 8, c, C_REST_BW, az)
-        dev_a = (ax - mx) ** 2 + (ay - my) ** 2 + (az - mz) ** 2
+        ex, ey, ez = ax - mx, ay - my, az - mz
+        dev_a = ex * ex + ey * ey + ez * ez
         still = still and dev_a < c[C_REST_TH_ACC] * c[C_REST_TH_ACC]
     s[REST_TIME] = s[REST_TIME] + dt if still else 0.0
     s[REST] = 1.0 if s[REST_TIME] >= c[C_REST_MIN_T] else 0.0
@@ -666,7 +678,7 @@ def correct_heading(s, c, mx, my, mz, gx, gy, gz):
     if mx != mx or my != my or mz != mz:
         s[N_MAG_MISSING] += 1.0
         return
-    norm = math.sqrt(mx * mx + my * my + mz * mz) if finite3(mx, my, mz) else 0.0
+    norm = math.sqrt(mx * mx + my * my + mz * mz) if plausible3(mx, my, mz, MAG_LIMIT) else 0.0
     if norm < c[C_MAG_MIN] or s[SEEN_ACC] == 0.0:
         s[N_MAG_INVALID] += 1.0
         return
@@ -777,7 +789,7 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
             s[COEF_DT] = dt
     if s[COEF_DT] > 0.0 and c[C_DT] != s[COEF_DT]:
         refresh(c, s[COEF_DT])
-    gyr_ok = finite3(gx, gy, gz)
+    gyr_ok = plausible3(gx, gy, gz, GYR_LIMIT)
     if not gyr_ok:
         s[N_GYR_BAD] += 1.0
     elif s[SEEN_GYR] == 0.0:

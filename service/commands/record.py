@@ -12,6 +12,7 @@ also keeps the bytes exactly as the device sent them, for replay through its par
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import threading
 
@@ -35,12 +36,8 @@ def run(args: argparse.Namespace) -> int:
     from drivers.logs import CsvLogWriter
 
     source = open_source(args.source)
-    raw = None
-    if args.raw:
-        if not hasattr(source, "raw_sink"):
-            raise CommandError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
-        raw = open(args.raw, "ab")
-        source.raw_sink = raw.write
+    if args.raw and not hasattr(source, "raw_sink"):
+        raise CommandError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
     metadata = {
         "device": source.name,
         "protocol": getattr(source, "protocol", ""),
@@ -52,22 +49,27 @@ def run(args: argparse.Namespace) -> int:
         writer = CsvLogWriter(args.output, ("gyr", "acc", "mag"), metadata, flush_interval_s=args.flush_interval)
     except (OSError, ValueError) as exc:
         raise CommandError(f"{args.output}: {exc}") from None
-    stop = threading.Event()
-    stop_on_signals(stop, args.duration)
+    with contextlib.ExitStack() as cleanup:
+        cleanup.callback(writer.close)
+        if args.raw:
+            try:
+                raw = cleanup.enter_context(open(args.raw, "ab"))
+            except OSError as exc:
+                raise CommandError(f"{args.raw}: {exc.strerror or exc}") from None
+            source.raw_sink = raw.write
+        stop = threading.Event()
+        stop_on_signals(stop, args.duration)
 
-    def sink(sample) -> bool:
-        writer.write(sample)
-        return True
+        def sink(sample) -> bool:
+            writer.write(sample)
+            return True
 
-    reader = threading.Thread(target=source.run, args=(sink, stop), name="imutrack-record", daemon=True)
-    print(f"imutrack record: {source.name} -> {args.output} (Ctrl-C to stop)", file=sys.stderr, flush=True)
-    reader.start()
-    while reader.is_alive() and not stop.wait(0.2):
-        pass
-    stop.set()
-    reader.join(10)
-    writer.close()
-    if raw is not None:
-        raw.close()
+        reader = threading.Thread(target=source.run, args=(sink, stop), name="imutrack-record", daemon=True)
+        print(f"imutrack record: {source.name} -> {args.output} (Ctrl-C to stop)", file=sys.stderr, flush=True)
+        reader.start()
+        while reader.is_alive() and not stop.wait(0.2):
+            pass
+        stop.set()
+        reader.join()  # sources return within their bounded read or sleep once stop is set
     print(f"imutrack record: {writer.rows_written} samples written, {writer.rows_rejected} rejected", file=sys.stderr)
     return 0
