@@ -12,7 +12,9 @@ import base64
 import contextlib
 import itertools
 import json
+import os
 import re
+import signal
 import shutil
 import subprocess
 import tempfile
@@ -41,12 +43,14 @@ class Browser:
     """One headless Chromium showing ``url``."""
 
     def __init__(self, url: str, timeout: float = 30.0) -> None:
-        self._profile = tempfile.TemporaryDirectory()
+        # Chromium's helper processes may still be writing to the profile as it goes.
+        self._profile = tempfile.TemporaryDirectory(ignore_cleanup_errors=True)
         self._process = subprocess.Popen(
             [CHROMIUM, *FLAGS, f"--user-data-dir={self._profile.name}", url],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
+            start_new_session=True,  # its own process group, so close() ends every helper too
         )
         port = None
         deadline = time.monotonic() + timeout
@@ -88,7 +92,7 @@ class Browser:
 
     def close(self) -> None:
         self._exit.close()
-        self._process.terminate()
+        os.killpg(self._process.pid, signal.SIGTERM)
         self._process.wait(10)
         self._process.stderr.close()
         self._profile.cleanup()

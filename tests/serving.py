@@ -5,12 +5,13 @@ from __future__ import annotations
 import json
 import socket
 import threading
-import time
 import urllib.error
 import urllib.request
 from contextlib import contextmanager
 
 import uvicorn
+
+from .support import wait_for
 
 
 @contextmanager
@@ -22,23 +23,12 @@ def running_server(app):
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     try:
-        wait_for(lambda: server.started, what="uvicorn to start")
+        wait_for(lambda: server.started, "uvicorn to start")
         yield f"http://127.0.0.1:{port}"
     finally:
         server.should_exit = True
         thread.join(10)
         sock.close()
-
-
-def wait_for(condition, timeout: float = 20.0, what: str = "condition"):
-    """Poll ``condition`` until it returns a truthy value; fail after ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = condition()
-        if value:
-            return value
-        time.sleep(0.01)
-    raise AssertionError(f"timed out waiting for {what}")
 
 
 def get_json(url: str) -> tuple[int, dict]:

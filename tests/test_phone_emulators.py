@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 
 from orientation import quaternion as quat
-from orientation.sample import Sample
 from simulator.imu import ImuSpec, SimulatedImu
 from simulator.phone import (
     PhoneSensors,
@@ -26,47 +25,7 @@ from simulator.phone import (
     SensorServerEmulator,
 )
 
-TIMEOUT = 20.0  # s, generous: the machine is shared
-
-
-class Running:
-    """Runs a source's ``run`` in a thread, collecting samples; always stopped (and joined) at the end."""
-
-    def __init__(self, source, accept=True):
-        self.source = source
-        self.samples: list[Sample] = []
-        self.stop = threading.Event()
-        self.errors: list[Exception] = []
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.accept = accept
-
-    def _run(self):
-        try:
-            self.source.run(self.sink, self.stop)
-        except Exception as exc:  # recorded so the test fails with it
-            self.errors.append(exc)
-
-    def sink(self, sample):
-        self.samples.append(sample)
-        return self.accept
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join(TIMEOUT)
-        assert not self.thread.is_alive(), "run() did not return after stop was set"
-        assert not self.errors, f"run() raised {self.errors[0]!r}"
-
-
-def wait_for(condition, what="condition"):
-    """Poll ``condition`` until true, or fail after TIMEOUT."""
-    deadline = time.monotonic() + TIMEOUT
-    while not condition():
-        assert time.monotonic() < deadline, f"{what} not reached within {TIMEOUT} s"
-        time.sleep(0.02)
+from .support import TIMEOUT, wait_for
 
 
 class GarbageServer:

@@ -13,12 +13,11 @@ from simulator.phone import PhoneSensors, PhyphoxEmulator
 from tests.test_phone_emulators import (
     FreezingProxy,
     GarbageServer,
-    Running,
     Truth,
     check_against_truth,
     integration_error,
-    wait_for,
 )
+from tests.support import Running, wait_for
 
 
 @pytest.fixture

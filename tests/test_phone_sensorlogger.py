@@ -18,12 +18,11 @@ from simulator.imu import ImuSpec
 from simulator.phone import PhoneSensors, SensorLoggerPusher
 from simulator.profiles import Static
 from tests.test_phone_emulators import (
-    Running,
     Truth,
     check_against_truth,
     integration_error,
-    wait_for,
 )
+from tests.support import Running, wait_for
 
 T0 = 1698501144401773000  # UTC epoch ns, from the documented example
 

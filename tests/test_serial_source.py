@@ -1,8 +1,6 @@
 """SerialSource over real pseudo-terminals (no mocks), and serial:// URL parsing."""
 
 import os
-import threading
-import time
 import tty
 
 import pytest
@@ -12,7 +10,8 @@ from drivers.serial_source import PortOpenError, SerialSource, open_port
 from drivers.url import parse_serial_url
 from orientation.sample import Sample, Vec3
 
-TIMEOUT = 15.0  # s, generous: the machine is shared
+from .support import Running, wait_for
+
 
 
 class Pty:
@@ -40,40 +39,6 @@ def pty_pair():
     p = Pty()
     yield p
     p.close()
-
-
-class Running:
-    """Runs a source's ``run`` in a thread, collecting samples; always stopped at the end."""
-
-    def __init__(self, source, accept=True):
-        self.source = source
-        self.samples = []
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=source.run, args=(self.sink, self.stop), daemon=True)
-        self.accept = accept
-
-    def sink(self, sample):
-        self.samples.append(sample)
-        return self.accept
-
-    def __enter__(self):
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self.stop.set()
-        self.thread.join(TIMEOUT)
-        assert not self.thread.is_alive(), "run() did not return after stop was set"
-
-
-def wait_for(condition, pump=None):
-    """Poll ``condition`` until true (or fail after TIMEOUT); ``pump()`` is called between polls."""
-    deadline = time.monotonic() + TIMEOUT
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached"
-        if pump is not None:
-            pump()
-        time.sleep(0.05)
 
 
 def imu_lines(start, n, gx=0.25):
