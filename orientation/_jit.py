@@ -1,7 +1,8 @@
 """Optional numba compilation for batch kernels.
 
 ``njit`` compiles a kernel with numba when it can be imported and returns None
-otherwise, so every caller keeps a pure-numpy path. Set ``IMUTRACK_NO_NUMBA=1`` to
+otherwise, so every caller keeps a pure-numpy path. ``jitable`` marks a scalar helper
+that plain Python calls as it is and compiled kernels inline (numba's register_jitable). Set ``IMUTRACK_NO_NUMBA=1`` to
 force the numpy paths (tests use it to check that both give the same answer).
 """
 
@@ -22,3 +23,12 @@ def njit(function):
     if not ENABLED:
         return None
     return _numba.njit(cache=True, nogil=True, error_model="numpy")(function)
+
+
+def jitable(function):
+    """``function`` itself, made callable from compiled kernels when numba is enabled."""
+    if not ENABLED:
+        return function
+    from numba.extending import register_jitable
+
+    return register_jitable(function)

@@ -28,7 +28,7 @@ import math
 import numpy as np
 
 from . import quaternion as quat
-from ._jit import njit
+from ._jit import jitable, njit
 
 __all__ = ["GyroIntegrator", "exp_step", "integrate_gyro"]
 
@@ -40,11 +40,13 @@ __all__ = ["GyroIntegrator", "exp_step", "integrate_gyro"]
 _SERIES_LIMIT = 0.0025
 
 
+@jitable
 def exp_step(w, x, y, z, gx, gy, gz, dt):
     """One integration step on scalar floats: (w, x, y, z) * exp((gx, gy, gz) dt / 2), renormalised.
 
-    gx, gy, gz: rad/s in the sensor frame; dt: s. The one definition of the step,
-    used by the streaming integrator in plain Python and compiled into the batch kernel.
+    gx, gy, gz: rad/s in the sensor frame; dt: s. The one definition of the step:
+    the streaming integrator calls it in plain Python, the batch kernels and the fusion
+    filter (orientation.fusion.step) call it compiled.
     """
     hx = 0.5 * dt * gx
     hy = 0.5 * dt * gy
@@ -99,14 +101,11 @@ class GyroIntegrator:
         self.w, self.x, self.y, self.z = exp_step(self.w, self.x, self.y, self.z, gyr[0], gyr[1], gyr[2], dt)
 
 
-_exp_step_compiled = njit(exp_step)
-
-
 def _integrate_loop(gyr, dt, q0, out):
     """Batch kernel (compiled): exp_step over every row, dt (N,) s."""
     w, x, y, z = q0[0], q0[1], q0[2], q0[3]
     for k in range(gyr.shape[0]):
-        w, x, y, z = _exp_step_compiled(w, x, y, z, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt[k])
+        w, x, y, z = exp_step(w, x, y, z, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt[k])
         out[k, 0] = w
         out[k, 1] = x
         out[k, 2] = y
@@ -118,7 +117,7 @@ def _integrate_fixed_rate_loop(gyr, dt, q0, out):
     """Batch kernel (compiled) for a fixed step dt (s): no per-row load of dt, ~15% faster."""
     w, x, y, z = q0[0], q0[1], q0[2], q0[3]
     for k in range(gyr.shape[0]):
-        w, x, y, z = _exp_step_compiled(w, x, y, z, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt)
+        w, x, y, z = exp_step(w, x, y, z, gyr[k, 0], gyr[k, 1], gyr[k, 2], dt)
         out[k, 0] = w
         out[k, 1] = x
         out[k, 2] = y

@@ -72,13 +72,8 @@ from __future__ import annotations
 
 import math
 
-from .._jit import ENABLED as _NUMBA
-
-if _NUMBA:
-    from numba.extending import register_jitable as _jitable
-else:
-    def _jitable(function):
-        return function
+from .._jit import jitable as _jitable
+from ..integrate import exp_step
 
 __all__ = ["STATE_FIELDS", "COEF_FIELDS", "COUNTER_FIELDS", "step", "output", "refresh",
            "init_state", "set_reference_field", "counts", "run"]
@@ -347,11 +342,12 @@ def plausible3(x, y, z, limit):
 
 @_jitable
 def integrate_gyro(s, gx, gy, gz, dt):
-    """q_g <- q_g exp((w - b) dt / 2)."""
-    h = 0.5 * dt
-    ew, ex, ey, ez = qexp(h * (gx - s[B]), h * (gy - s[B + 1]), h * (gz - s[B + 2]))
-    w, x, y, z = qmul(s[QG], s[QG + 1], s[QG + 2], s[QG + 3], ew, ex, ey, ez)
-    store_unit_q(s, QG, w, x, y, z)
+    """q_g <- q_g exp((w - b) dt / 2): the integrator's own step (orientation.integrate.exp_step)."""
+    w, x, y, z = exp_step(s[QG], s[QG + 1], s[QG + 2], s[QG + 3], gx - s[B], gy - s[B + 1], gz - s[B + 2], dt)
+    s[QG] = w
+    s[QG + 1] = x
+    s[QG + 2] = y
+    s[QG + 3] = z
 
 
 @_jitable
