@@ -35,6 +35,7 @@ import serial
 
 from orientation.sample import Sample
 
+from .backoff import Backoff
 from .protocols import make_parser
 from .source import Sink, Source
 from .timestamps import HostClock, TimeGuard
@@ -134,15 +135,14 @@ class SerialSource(Source):
         return self._rate_hz
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
-        backoff = self.BACKOFF_MIN
+        backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
         try:
             while not stop.is_set():
                 if self._port is None:
                     if not self._open():
-                        stop.wait(backoff)
-                        backoff = min(2.0 * backoff, self.BACKOFF_MAX)
+                        backoff.wait(stop)
                         continue
-                    backoff = self.BACKOFF_MIN
+                    backoff.reset()
                 try:
                     port = self._port
                     data = port.read(min(max(port.in_waiting, 1), self.READ_SIZE))

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.phone.merge import SensorMerger
-from drivers.phone.stream import Backoff, SampleStream, nanoseconds, real, vector3
+from drivers.backoff import Backoff
+from drivers.phone.stream import SampleStream, nanoseconds, real, vector3
 from orientation.sample import Vec3
 
 

@@ -40,7 +40,8 @@ import urllib.error
 import urllib.request
 
 from ..source import Sink, Source
-from .stream import Backoff, SampleStream, real
+from ..backoff import Backoff
+from .stream import SampleStream, real
 
 __all__ = ["PhyphoxSource", "DEFAULT_BUFFERS"]
 

@@ -36,7 +36,8 @@ from websockets.exceptions import WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
 from ..source import Sink, Source
-from .stream import Backoff, SampleStream, nanoseconds, vector3
+from ..backoff import Backoff
+from .stream import SampleStream, nanoseconds, vector3
 
 __all__ = ["SensorServerSource", "SENSOR_TYPES", "sensorserver_path"]
 

@@ -1,16 +1,15 @@
-"""What every phone source shares: events -> merger -> time guard -> sink, counters, backoff.
+"""What every phone source shares: events -> merger -> time guard -> sink, counters.
 
 ``SampleStream`` owns a ``SensorMerger`` (gyro-driven Samples) and a
 ``drivers.timestamps.TimeGuard`` (every dt handed on positive and bounded; a reconnect
 is rebased, not counted as a jump), counts samples and sink refusals, and measures the
-delivered rate. ``Backoff`` is the exponential wait between reconnect attempts.
+delivered rate.
 ``real``, ``nanoseconds`` and ``vector3`` check JSON values (a bool is not a number).
 """
 
 from __future__ import annotations
 
 import math
-import threading
 import time
 
 from drivers.timestamps import TimeGuard
@@ -18,7 +17,7 @@ from drivers.timestamps import TimeGuard
 from ..source import Sink
 from .merge import SensorMerger
 
-__all__ = ["SampleStream", "Backoff", "real", "nanoseconds", "vector3"]
+__all__ = ["SampleStream", "real", "nanoseconds", "vector3"]
 
 _NS_LIMIT = 2**63  # timestamps are signed 64-bit integers on the phones
 
@@ -52,22 +51,6 @@ def vector3(values) -> tuple[float, float, float] | None:
     if x is None or y is None or z is None:
         return None
     return (x, y, z)
-
-
-class Backoff:
-    """Exponential wait from ``low`` to ``high`` seconds between reconnect attempts."""
-
-    def __init__(self, low: float = 0.1, high: float = 2.0) -> None:
-        self.low, self.high = low, high
-        self.delay = low
-
-    def reset(self) -> None:
-        self.delay = self.low
-
-    def wait(self, stop: threading.Event) -> None:
-        """Wait the current delay (returns early when ``stop`` is set), then double it."""
-        stop.wait(self.delay)
-        self.delay = min(2.0 * self.delay, self.high)
 
 
 class SampleStream:
