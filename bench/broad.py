@@ -29,11 +29,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from drivers.logs import open_log  # noqa: E402
-from orientation import integrate_gyro, quaternion as quat  # noqa: E402
-from orientation.fusion import FusionParams, fuse  # noqa: E402
-from orientation.metrics import error_angles, rmse_deg  # noqa: E402
-from orientation.sample import SampleBatch  # noqa: E402
+from imutrack.drivers.logs import open_log  # noqa: E402
+from imutrack.orientation import integrate_gyro, quaternion as quat  # noqa: E402
+from imutrack.orientation.fusion import FusionParams, fuse  # noqa: E402
+from imutrack.orientation.metrics import error_angles, rmse_deg  # noqa: E402
+from imutrack.orientation.sample import SampleBatch  # noqa: E402
 
 NWU_TO_ENU = quat.from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)
 

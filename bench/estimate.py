@@ -15,11 +15,11 @@ import tempfile
 import time
 from pathlib import Path
 
-from drivers.logs import CsvLogWriter, open_log
-from orientation.fusion import fuse
-from service.cli import main as imutrack
-from simulator.imu import SimulatedImu
-from simulator.profiles import make_profile
+from imutrack.drivers.logs import CsvLogWriter, open_log
+from imutrack.orientation.fusion import fuse
+from imutrack.service.cli import main as imutrack
+from imutrack.simulator.imu import SimulatedImu
+from imutrack.simulator.profiles import make_profile
 
 
 def timed(run, repeat=3):

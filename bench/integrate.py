@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from orientation import integrate_gyro
-from orientation import quaternion as quat
+from imutrack.orientation import integrate_gyro
+from imutrack.orientation import quaternion as quat
 
 RATE_HZ = 200.0
 

@@ -23,13 +23,13 @@ import time
 
 import uvicorn
 
-from drivers.protocols import encoder
-from drivers.serial_source import SerialSource
-from orientation.fusion import FusionFilter
-from orientation.sample import Sample, Vec3
-from service.app import create_app
-from service.tracker import Tracker
-from simulator.pty import PtyDevice
+from imutrack.drivers.protocols import encoder
+from imutrack.drivers.serial_source import SerialSource
+from imutrack.orientation.fusion import FusionFilter
+from imutrack.orientation.sample import Sample, Vec3
+from imutrack.service.app import create_app
+from imutrack.service.tracker import Tracker
+from imutrack.simulator.pty import PtyDevice
 
 
 def serve(app):

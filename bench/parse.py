@@ -3,7 +3,7 @@
 Rates are samples per second of this process's CPU time (best of 5), so that other
 load on a shared machine does not distort them.
 
-    python bench/parse.py [N]      (package installed, or PYTHONPATH=. from the repository root)
+    python bench/parse.py [N]      (with the package installed: pip install -e ".[bench]")
 
 Samples carry gyro, acc and mag, and a quaternion is given to the encoders (so
 WitMotion sends its usual 0x51..0x54 frames plus 0x59, VectorNav sends $VNYMR).
@@ -15,8 +15,8 @@ import math
 import sys
 import time
 
-from drivers.protocols import PROTOCOLS, encoder, make_parser
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols import PROTOCOLS, encoder, make_parser
+from imutrack.orientation.sample import Sample, Vec3
 
 CHUNK = 4096
 OPTIONS = {

@@ -24,7 +24,7 @@ from urllib.parse import parse_qsl, unquote
 
 import numpy as np
 
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.sample import Sample, Vec3
 
 from .logs import Recording, open_log
 from .logs.merge import median_period

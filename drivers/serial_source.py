@@ -33,21 +33,18 @@ from typing import Callable
 
 import serial
 
-from orientation.sample import Sample
+from imutrack.errors import PortOpenError
+from imutrack.orientation.sample import Sample
 
 from .backoff import Backoff
 from .protocols import make_parser
 from .source import Sink, Source
 from .timestamps import HostClock, TimeGuard
 
-__all__ = ["SerialSource", "PortOpenError", "open_port", "PARITIES"]
+__all__ = ["SerialSource", "open_port", "PARITIES"]
 
 PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD,
             "M": serial.PARITY_MARK, "S": serial.PARITY_SPACE}
-
-
-class PortOpenError(serial.SerialException):
-    """The port could not be opened; the message says why in plain words."""
 
 
 def open_port(path: str, baud: int = 115200, parity: str = "N", timeout: float = 0.1) -> serial.Serial:

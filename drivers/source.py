@@ -16,7 +16,7 @@ import threading
 from abc import ABC, abstractmethod
 from typing import Callable
 
-from orientation.sample import Sample
+from imutrack.orientation.sample import Sample
 
 __all__ = ["Sink", "Source"]
 

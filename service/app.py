@@ -28,7 +28,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from pydantic import BaseModel, Field
 
-from drivers.phone.sensorlogger import SensorLoggerPushSource
+from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 
 from .state import EULER_CONVENTION
 from .tracker import Tracker
@@ -82,7 +82,7 @@ _ESTIMATE_RESPONSES = {
 
 #: Largest Sensor Logger batch accepted (the app sends far less: about 1 s of sensor data).
 _MAX_PUSH_BYTES = 8 * 1024 * 1024
-_PAGE = resources.files("service").joinpath("static/index.html").read_text(encoding="utf-8")
+_PAGE = resources.files("imutrack.service").joinpath("static/index.html").read_text(encoding="utf-8")
 _NO_CACHE = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
 #: An SSE comment line is sent after this many seconds without an estimate, so
 #: proxies and clients can tell a quiet source from a dead connection.

@@ -10,7 +10,7 @@ from __future__ import annotations
 import threading
 from collections import deque
 
-from orientation.sample import Sample
+from imutrack.orientation.sample import Sample
 
 __all__ = ["SampleBuffer"]
 

@@ -14,15 +14,17 @@ from __future__ import annotations
 import argparse
 import sys
 
+from imutrack import __version__
+from imutrack.errors import ImutrackError
+
 from .commands import estimate, record, serve, simulate
-from .commands.common import CommandError
-from .sources import SourceUrlError
 
 __all__ = ["main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imutrack", description="Real-time orientation tracking for phones and IMUs.")
+    parser.add_argument("--version", action="version", version=f"imutrack {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in (serve, simulate, record, estimate):
         command.add_parser(commands)
@@ -33,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)
-    except (CommandError, SourceUrlError) as exc:
+    except ImutrackError as exc:
         print(f"imutrack {args.command}: {exc}", file=sys.stderr)
         return 2
 

@@ -19,15 +19,12 @@ from __future__ import annotations
 
 from urllib.parse import parse_qsl
 
-from drivers.source import Source
-from simulator.profiles import PROFILES
-from simulator.source import SimSource
+from imutrack.drivers.source import Source
+from imutrack.errors import SourceUrlError
+from imutrack.simulator.profiles import PROFILES
+from imutrack.simulator.source import SimSource
 
 __all__ = ["SourceUrlError", "open_source"]
-
-
-class SourceUrlError(ValueError):
-    """A source URL that names no known source or has bad options."""
 
 
 def _split(url: str) -> tuple[str, str, dict[str, str]]:
@@ -63,8 +60,8 @@ def _open_sim(target: str, options: dict[str, str], url: str) -> Source:
 
 
 def _open_replay(target: str, options: dict[str, str], url: str) -> Source:
-    from drivers.logs import LogFormatError, MissingDependencyError
-    from drivers.replay import ReplaySource, parse_replay_url
+    from imutrack.drivers.logs import LogFormatError, MissingDependencyError
+    from imutrack.drivers.replay import ReplaySource, parse_replay_url
 
     try:
         return ReplaySource(**parse_replay_url(url))
@@ -75,8 +72,8 @@ def _open_replay(target: str, options: dict[str, str], url: str) -> Source:
 
 
 def _open_serial(target: str, options: dict[str, str], url: str) -> Source:
-    from drivers.serial_source import SerialSource
-    from drivers.url import parse_serial_url
+    from imutrack.drivers.serial_source import SerialSource
+    from imutrack.drivers.url import parse_serial_url
 
     try:
         path, serial_options = parse_serial_url(url)
@@ -86,7 +83,7 @@ def _open_serial(target: str, options: dict[str, str], url: str) -> Source:
 
 
 def _open_phone(target: str, options: dict[str, str], url: str) -> Source:
-    from drivers.phone.url import open_phone_source
+    from imutrack.drivers.phone.url import open_phone_source
 
     try:
         return open_phone_source(url)

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orientation import quaternion as quat
+from imutrack.orientation import quaternion as quat
 
 __all__ = ["EULER_CONVENTION", "OrientationState"]
 

@@ -19,9 +19,9 @@ import threading
 import time
 from typing import Protocol
 
-from drivers.source import Source
-from orientation.sample import Sample
-from orientation.timebase import StepClock
+from imutrack.drivers.source import Source
+from imutrack.orientation.sample import Sample
+from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
 from .state import OrientationState

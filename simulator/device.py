@@ -11,8 +11,8 @@ from __future__ import annotations
 import threading
 from typing import Callable
 
-from drivers.protocols import encoder
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols import encoder
+from imutrack.orientation.sample import Sample, Vec3
 
 from .source import SimSource
 

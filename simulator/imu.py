@@ -35,8 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from orientation import quaternion as quat
-from orientation.sample import SampleBatch
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.sample import SampleBatch
 
 __all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS"]
 

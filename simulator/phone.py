@@ -41,7 +41,7 @@ import numpy as np
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import ServerConnection, serve
 
-from orientation import quaternion as quat
+from imutrack.orientation import quaternion as quat
 
 from .imu import ImuSpec, SimulatedImu
 from .profiles import Profile, make_profile

@@ -19,7 +19,7 @@ import math
 
 import numpy as np
 
-from orientation import quaternion as quat
+from imutrack.orientation import quaternion as quat
 
 __all__ = [
     "Profile",

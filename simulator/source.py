@@ -13,8 +13,8 @@ import threading
 import time
 from typing import Callable
 
-from drivers.source import Sink, Source
-from orientation.sample import Sample
+from imutrack.drivers.source import Sink, Source
+from imutrack.orientation.sample import Sample
 
 from .imu import ImuSpec, SimulatedImu
 from .profiles import Profile, make_profile

@@ -2,8 +2,8 @@
 
 import threading
 
-from orientation.sample import Sample, Vec3
-from service.buffer import SampleBuffer
+from imutrack.orientation.sample import Sample, Vec3
+from imutrack.service.buffer import SampleBuffer
 
 
 def sample(k):

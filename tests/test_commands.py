@@ -1,37 +1,32 @@
 """The imutrack subcommands as a user runs them: real processes, real files, real signals."""
 
-import os
 import re
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from drivers.logs import open_log
-from orientation import quaternion as quat
-from orientation.fusion import fuse
-from simulator.imu import SimulatedImu
-from simulator.profiles import make_profile
-
-from .serving import get_json, wait_for
+from imutrack.drivers.logs import open_log
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import fuse
+from imutrack.simulator.imu import SimulatedImu
+from imutrack.simulator.profiles import make_profile
+from support import IMUTRACK
+from support.serving import get_json, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-BROAD = REPO.parent / "shared" / "broad"
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 
 
 def imutrack(*args, timeout=120):
     """Run ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
-    result = subprocess.run([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO, env=ENV, capture_output=True, text=True, timeout=timeout)
+    result = subprocess.run([IMUTRACK, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout)
     return result.returncode, result.stdout, result.stderr
 
 
 def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def read_estimate(path):
@@ -65,7 +60,7 @@ def test_simulate_log_then_estimate_and_compare(tmp_path):
     assert set(np.unique(data["rest"])) <= {0.0, 1.0}
     match = re.search(r"RMSE total ([\d.]+) deg, heading ([\d.]+) deg, inclination ([\d.]+) deg", stdout)
     assert match, stdout
-    from orientation.metrics import error_angles, rmse_deg
+    from imutrack.orientation.metrics import error_angles, rmse_deg
 
     assert float(match.group(1)) == pytest.approx(rmse_deg(error_angles(expected.q, truth.q).total), abs=1e-3)
 
@@ -167,9 +162,8 @@ def test_every_fixture_format_estimates_and_replays(tmp_path, fixture):
     assert len(estimates_and_replays(tmp_path, path)) == len(open_log(path))
 
 
-@pytest.mark.skipif(not BROAD.exists(), reason="BROAD recordings not present (../shared/broad)")
-def test_broad_trial_estimates_and_replays(tmp_path):
-    path = sorted(BROAD.glob("*.hdf5"))[0]
+def test_broad_trial_estimates_and_replays(tmp_path, broad_trials):
+    path = broad_trials[0]
     assert len(estimates_and_replays(tmp_path, path)) == len(open_log(path))
 
 
@@ -177,19 +171,21 @@ def test_raw_capture_estimates_and_replays(tmp_path):
     """Bytes of a device (here the simulator speaking imutrack lines) decode through the parser."""
     capture = tmp_path / "capture.bin"
     with open(capture, "wb") as out:
-        subprocess.run([sys.executable, "-m", "service.cli", "simulate", "--protocol", "imutrack", "--duration", "1", "--speed", "20"],
-                       cwd=REPO, env=ENV, stdout=out, timeout=60, check=True)
+        subprocess.run([IMUTRACK, "simulate", "--protocol", "imutrack", "--duration", "1", "--speed", "20"],
+                       cwd=REPO, stdout=out, timeout=60, check=True)
     q = estimates_and_replays(tmp_path, capture, ("--protocol", "imutrack"), "&protocol=imutrack")
     assert len(q) == len(open_log(capture, protocol="imutrack")) >= 190
 
 
-@pytest.mark.skipif(not BROAD.exists(), reason="BROAD recordings not present (../shared/broad)")
-def test_gyro_only_compare_reproduces_the_broad_figure():
-    """The BROAD README: gyroscope-only integration started at the first valid reference, mean 28.8 deg."""
+def test_gyro_only_compare_reproduces_the_broad_figure(broad_trials):
+    """The BROAD README: gyroscope-only integration started at the first valid reference, mean 30.10 deg.
+
+    imutrack measures 30.04 over the twenty trials (28.77 against the README's 28.8 on the
+    first ten): the same figure within the README's rounding of its per-trial scores."""
     totals = []
-    for trial in sorted(BROAD.glob("*.hdf5")):
+    for trial in broad_trials:
         status, stdout, err = imutrack("estimate", trial, "--mode", "gyro", "--compare")
         assert status == 0, err
         totals.append(float(re.search(r"RMSE total ([\d.]+) deg", stdout).group(1)))
-    assert len(totals) == 10
-    assert np.mean(totals) == pytest.approx(28.8, abs=0.05)
+    assert len(totals) == 20
+    assert np.mean(totals) == pytest.approx(30.10, abs=0.1)

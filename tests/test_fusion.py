@@ -15,54 +15,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from orientation import quaternion as quat
-from orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
-from orientation.metrics import error_angles
-from orientation.sample import Sample, SampleBatch, Vec3
-
-G = 9.81
-M_EARTH = np.array([0.0, 20.0, -40.0])  # uT, ENU: north and down (dip ~63 deg)
-
-
-def gyro_for(q: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Body rates that integrate exactly, by q <- q exp(w dt / 2), along q (N, 4)."""
-    gyr = np.zeros((len(t), 3))
-    rel = quat.multiply(quat.conjugate(q[:-1]), q[1:])
-    gyr[1:] = 2.0 * quat.log(quat.canonical(rel)) / np.diff(t)[:, None]
-    return gyr
-
-
-def simulate(q, t, bias=(0.0, 0.0, 0.0), lin_acc=None, mag_earth=None):
-    """SampleBatch of exact sensors along the truth q (N, 4) at times t (N,)."""
-    gyr = gyro_for(q, t) + np.asarray(bias)
-    f_earth = np.tile([0.0, 0.0, G], (len(t), 1))
-    if lin_acc is not None:
-        f_earth = f_earth + lin_acc
-    acc = quat.rotate(quat.conjugate(q), f_earth)
-    m_e = np.tile(M_EARTH, (len(t), 1)) if mag_earth is None else mag_earth
-    mag = quat.rotate(quat.conjugate(q), m_e)
-    return SampleBatch(t, gyr, acc, mag)
-
-
-def wobble(t, yaw_rate=0.3, amp=0.5):
-    """A smooth trajectory exciting all three axes: yaw ramp, pitch and roll waves (rad)."""
-    ypr = np.stack((yaw_rate * t, amp * np.sin(0.7 * t), 0.8 * amp * np.sin(0.43 * t + 1.0)), axis=-1)
-    return quat.from_euler_zyx(ypr)
-
-
-def run_stream(batch: SampleBatch, f: FusionFilter) -> np.ndarray:
-    out = np.empty((len(batch), 4))
-    prev = None
-    for k, sample in enumerate(batch.samples()):
-        f.step(sample, 0.0 if prev is None else sample.t - prev)
-        prev = sample.t
-        out[k] = f.q
-    return out
-
-
-def deg(x):
-    return np.degrees(x)
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
+from imutrack.orientation.metrics import error_angles
+from imutrack.orientation.sample import Sample, SampleBatch, Vec3
+from support.fusion import M_EARTH, G, deg, run_stream, simulate, wobble
 
 
 def test_static_bias_converges_at_rest():
@@ -338,7 +295,7 @@ def test_modes_and_frames():
 
 
 def test_gyro_mode_is_integration_from_q0():
-    from orientation import integrate_gyro
+    from imutrack.orientation import integrate_gyro
     t = np.arange(0, 10, 0.01)
     b = simulate(wobble(t), t)
     q0 = quat.from_euler_zyx([0.1, 0.2, 0.3])
@@ -360,9 +317,9 @@ def test_imu_mode_heading_is_relative_to_q0():
 
 
 def test_python_fallback_kernel_equals_compiled():
-    from orientation.fusion import kernel
-    from orientation.fusion import step as fstep
-    from orientation.fusion.coefficients import coefficients
+    from imutrack.orientation.fusion import kernel
+    from imutrack.orientation.fusion import step as fstep
+    from imutrack.orientation.fusion.coefficients import coefficients
 
     if not kernel.COMPILED:
         pytest.skip("numba not available: only the fallback exists")
@@ -434,8 +391,8 @@ def test_params_are_validated_and_json_safe():
 
 def test_gyro_mode_is_exactly_gyro_integration():
     """Mode gyro: q <- q exp(w dt / 2) and nothing else (no bias estimation), as integrate_gyro."""
-    from orientation import integrate_gyro
-    from orientation.sample import SampleBatch
+    from imutrack.orientation import integrate_gyro
+    from imutrack.orientation.sample import SampleBatch
 
     rng = np.random.default_rng(4)
     n = 4000

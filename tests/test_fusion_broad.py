@@ -5,16 +5,13 @@ BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6(7), 2021, CC BY 4.0.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from imutrack.orientation.fusion import fuse
+from imutrack.orientation.metrics import error_angles, rmse_deg
+from imutrack.orientation.sample import SampleBatch
+from support import BROAD
 
-from orientation.fusion import fuse
-from orientation.metrics import error_angles, rmse_deg
-from orientation.sample import SampleBatch
-
-BROAD = Path(__file__).resolve().parent.parent.parent / "shared" / "broad"
 TRIAL = BROAD / "05_undisturbed_slow_rotation_with_breaks_B.hdf5"
 
 

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import numpy as np
-
-from orientation import integrate_gyro, quaternion as quat
-from orientation.fusion import fuse
-from orientation.fusion.offline import _reverse, combine, smoothed_bias
-from orientation.metrics import error_angles
-from orientation.sample import SampleBatch
-
-from .test_fusion import M_EARTH, deg, simulate, wobble
+from imutrack.orientation import integrate_gyro
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import fuse
+from imutrack.orientation.fusion.offline import _reverse, combine, smoothed_bias
+from imutrack.orientation.metrics import error_angles
+from imutrack.orientation.sample import SampleBatch
+from support.fusion import M_EARTH, deg, simulate, wobble
 
 
 def rms_deg(x):

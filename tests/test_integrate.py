@@ -4,10 +4,9 @@ import math
 
 import numpy as np
 import pytest
-
-from orientation import GyroIntegrator, integrate_gyro
-from orientation import quaternion as quat
-from orientation._jit import ENABLED as NUMBA
+from imutrack.orientation import GyroIntegrator, integrate_gyro
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation._jit import ENABLED as NUMBA
 
 BACKENDS = ["numpy"] + (["numba"] if NUMBA else [])
 

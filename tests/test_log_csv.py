@@ -14,10 +14,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.logs import CsvLogWriter, open_log, read_imutrack_csv
-from drivers.logs import csvlog
-from orientation.sample import Sample, SampleBatch, Vec3
+from imutrack.drivers.logs import CsvLogWriter, csvlog, open_log, read_imutrack_csv
+from imutrack.orientation.sample import Sample, SampleBatch, Vec3
 
 REPO = Path(__file__).resolve().parents[1]
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
@@ -193,8 +191,8 @@ CHILD = textwrap.dedent(
     """
     import signal, sys
     sys.path.insert(0, {repo!r})
-    from drivers.logs import CsvLogWriter
-    from orientation.sample import Sample, Vec3
+    from imutrack.drivers.logs import CsvLogWriter
+    from imutrack.orientation.sample import Sample, Vec3
 
     mode = {mode!r}
     now = [0.0]

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from drivers.logs import LogFormatError, open_log, read_imutrack_csv
-from drivers.logs.detect import detect_format
+from imutrack.drivers.logs import LogFormatError, open_log, read_imutrack_csv
+from imutrack.drivers.logs.detect import detect_format
+from imutrack.errors import UsageError
 
 FIXTURES = Path(__file__).parent / "fixtures"
 HEADER = "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2"
@@ -179,9 +179,9 @@ def test_format_is_recognised_from_content_not_name(tmp_path):
 
 
 def test_unknown_option_is_a_clear_error():
-    with pytest.raises(ValueError, match="does not take"):
+    with pytest.raises(UsageError, match="does not take"):
         open_log(FIXTURES / "xio", standardised=True)
-    with pytest.raises(ValueError, match="unknown log format"):
+    with pytest.raises(UsageError, match="unknown log format"):
         open_log(FIXTURES / "xio", format="nope")
 
 

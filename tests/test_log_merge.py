@@ -6,8 +6,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.logs.merge import interpolate_linear, interpolate_slerp, median_period
+from imutrack.drivers.logs.merge import (
+    interpolate_linear,
+    interpolate_slerp,
+    median_period,
+)
 
 Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
 Slerp = pytest.importorskip("scipy.spatial.transform").Slerp

@@ -10,15 +10,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from drivers.logs import open_log
-from drivers.logs.broad import read_broad
-from drivers.logs.euroc import read_euroc
-from drivers.logs.phyphox import read_phyphox
-from drivers.logs.sensorlogger import read_sensorlogger
+from imutrack.drivers.logs import open_log
+from imutrack.drivers.logs.broad import read_broad
+from imutrack.drivers.logs.euroc import read_euroc
+from imutrack.drivers.logs.phyphox import read_phyphox
+from imutrack.drivers.logs.sensorlogger import read_sensorlogger
 
 FIXTURES = Path(__file__).parent / "fixtures"
-BROAD = Path(__file__).resolve().parents[2] / "shared" / "broad"
 G = 9.80665
 S = math.sqrt(0.5)
 NAN = np.nan
@@ -290,19 +288,18 @@ def test_broad_mat(tmp_path, transposed):
 
 
 def test_broad_missing_dependency_names_the_extra(tmp_path, monkeypatch):
-    from drivers.logs import MissingDependencyError
+    from imutrack.drivers.logs import MissingDependencyError
 
     path = tmp_path / "t.hdf5"
     path.write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(64))
     monkeypatch.setitem(sys.modules, "h5py", None)  # makes "import h5py" fail
-    with pytest.raises(MissingDependencyError, match=r"pip install imutrack\[h5\]"):
+    with pytest.raises(MissingDependencyError, match=r"pip install 'imutrack\[h5\]'"):
         read_broad(path)
 
 
-@pytest.mark.skipif(not BROAD.is_dir(), reason=f"BROAD recordings not present at {BROAD}")
-def test_real_broad_trial():
+def test_real_broad_trial(broad_trials):
     pytest.importorskip("h5py")
-    path = sorted(BROAD.glob("*.hdf5"))[0]
+    path = next(p for p in broad_trials if p.suffix == ".hdf5")
     rec = open_log(path)
     n = len(rec)
     assert n > 10000

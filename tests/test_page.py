@@ -6,16 +6,14 @@ import urllib.request
 
 import numpy as np
 import pytest
-
-from orientation.fusion import FusionFilter
-from orientation import quaternion as quat
-from service.app import create_app
-from service.tracker import Tracker
-from simulator.imu import ImuSpec
-from simulator.source import SimSource
-
-from .browser import CHROMIUM, Browser
-from .serving import running_server, wait_for
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionFilter
+from imutrack.service.app import create_app
+from imutrack.service.tracker import Tracker
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.source import SimSource
+from support.browser import CHROMIUM, Browser
+from support.serving import running_server, wait_for
 
 pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (apt-get install chromium)")
 
@@ -69,7 +67,7 @@ def test_page_shows_the_live_orientation(tmp_path):
 
 
 def test_page_reports_a_source_that_is_not_live():
-    from .test_service import SilentSource
+    from support import SilentSource
 
     tracker = Tracker(SilentSource(), FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:

@@ -6,11 +6,10 @@ import threading
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.phone.merge import SensorMerger
-from drivers.backoff import Backoff
-from drivers.phone.stream import SampleStream, nanoseconds, real, vector3
-from orientation.sample import Vec3
+from imutrack.drivers.backoff import Backoff
+from imutrack.drivers.phone.merge import SensorMerger
+from imutrack.drivers.phone.stream import SampleStream, nanoseconds, real, vector3
+from imutrack.orientation.sample import Vec3
 
 
 def test_gyro_drives_and_latest_readings_within_max_age_are_attached():

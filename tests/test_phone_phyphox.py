@@ -6,18 +6,17 @@ import socket
 from urllib.parse import parse_qsl, urlsplit
 
 import pytest
-
-from drivers.phone.phyphox import PhyphoxSource
-from simulator.imu import ImuSpec
-from simulator.phone import PhoneSensors, PhyphoxEmulator
-from tests.test_phone_emulators import (
+from imutrack.drivers.phone.phyphox import PhyphoxSource
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.phone import PhoneSensors, PhyphoxEmulator
+from support import Running, wait_for
+from support.phone import (
     FreezingProxy,
     GarbageServer,
     Truth,
     check_against_truth,
     integration_error,
 )
-from tests.support import Running, wait_for
 
 
 @pytest.fixture

@@ -9,20 +9,19 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
-
-from drivers.logs.sensorlogger import read_sensorlogger
-from drivers.phone.sensorlogger import SensorLoggerPushSource
-from orientation import quaternion as quat
-from orientation.sample import Vec3
-from simulator.imu import ImuSpec
-from simulator.phone import PhoneSensors, SensorLoggerPusher
-from simulator.profiles import Static
-from tests.test_phone_emulators import (
+from imutrack.drivers.logs.sensorlogger import read_sensorlogger
+from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.sample import Vec3
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.phone import PhoneSensors, SensorLoggerPusher
+from imutrack.simulator.profiles import Static
+from support import Running, wait_for
+from support.phone import (
     Truth,
     check_against_truth,
     integration_error,
 )
-from tests.support import Running, wait_for
 
 T0 = 1698501144401773000  # UTC epoch ns, from the documented example
 

@@ -6,18 +6,17 @@ import socket
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import pytest
-
-from drivers.phone.sensorserver import SensorServerSource, sensorserver_path
-from simulator.imu import ImuSpec
-from simulator.phone import PhoneSensors, SensorServerEmulator
-from tests.test_phone_emulators import (
+from imutrack.drivers.phone.sensorserver import SensorServerSource, sensorserver_path
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.phone import PhoneSensors, SensorServerEmulator
+from support import Running, wait_for
+from support.phone import (
     FreezingProxy,
     GarbageServer,
     Truth,
     check_against_truth,
     integration_error,
 )
-from tests.support import Running, wait_for
 
 
 @pytest.fixture

@@ -1,11 +1,10 @@
 """Phone source URLs."""
 
 import pytest
-
-from drivers.phone.phyphox import PhyphoxSource
-from drivers.phone.sensorlogger import SensorLoggerPushSource
-from drivers.phone.sensorserver import SensorServerSource
-from drivers.phone.url import open_phone_source
+from imutrack.drivers.phone.phyphox import PhyphoxSource
+from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
+from imutrack.drivers.phone.sensorserver import SensorServerSource
+from imutrack.drivers.phone.url import open_phone_source
 
 
 def test_sensorserver_urls():

@@ -3,9 +3,8 @@
 import math
 
 import pytest
-
-from drivers.protocols import PROTOCOLS, encoder, make_parser
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols import PROTOCOLS, encoder, make_parser
+from imutrack.orientation.sample import Sample, Vec3
 
 #: protocol -> (parser options, encoder options) making every sample field survive
 OPTIONS = {

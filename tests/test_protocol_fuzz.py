@@ -10,9 +10,8 @@ import math
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from drivers.protocols import PROTOCOLS, encoder, make_parser
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols import PROTOCOLS, encoder, make_parser
+from imutrack.orientation.sample import Sample, Vec3
 
 #: protocol -> (parser options, encoder options)
 OPTIONS = {

@@ -3,9 +3,8 @@
 import math
 
 import pytest
-
-from drivers.protocols.motioncal import MotionCalParser, encode
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols.motioncal import MotionCalParser, encode
+from imutrack.orientation.sample import Sample, Vec3
 
 G = 9.80665
 

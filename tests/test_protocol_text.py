@@ -6,11 +6,11 @@ import operator
 import re
 
 import pytest
-
-from drivers.protocols import imuline
-from drivers.protocols.imuline import ImuLineParser
-from drivers.protocols.text import TextParser, encode as text_encode
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols import imuline
+from imutrack.drivers.protocols.imuline import ImuLineParser
+from imutrack.drivers.protocols.text import TextParser
+from imutrack.drivers.protocols.text import encode as text_encode
+from imutrack.orientation.sample import Sample, Vec3
 
 G = 9.80665
 D = math.pi / 180

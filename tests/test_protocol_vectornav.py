@@ -4,9 +4,8 @@ import functools
 import operator
 
 import pytest
-
-from drivers.protocols.vectornav import VectorNavParser, encode
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols.vectornav import VectorNavParser, encode
+from imutrack.orientation.sample import Sample, Vec3
 
 REAL = (b"$VNYMR,-095.878,+008.933,-009.419,+00.1785,+00.1474,+00.5479,+00.252,-03.706,-03.874,"
         b"-01.012502,-00.234810,+00.247165*66")

@@ -6,10 +6,9 @@ from datetime import datetime
 
 import numpy as np
 import pytest
+from imutrack.drivers.protocols.witmotion import WitMotionParser, decode_frame, encode
+from imutrack.orientation.sample import Sample, Vec3
 from scipy.spatial.transform import Rotation
-
-from drivers.protocols.witmotion import WitMotionParser, decode_frame, encode
-from orientation.sample import Sample, Vec3
 
 G = 9.80665
 REAL_ACC = bytes.fromhex("5551440593FEF0F96D11E7")

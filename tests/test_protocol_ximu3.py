@@ -3,9 +3,8 @@
 import math
 
 import pytest
-
-from drivers.protocols.ximu3 import XImu3Parser, encode
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols.ximu3 import XImu3Parser, encode
+from imutrack.orientation.sample import Sample, Vec3
 
 G = 9.80665
 

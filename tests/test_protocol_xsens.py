@@ -3,9 +3,8 @@
 import struct
 
 import pytest
-
-from drivers.protocols.xsens import XsensParser, build_message, encode
-from orientation.sample import Sample, Vec3
+from imutrack.drivers.protocols.xsens import XsensParser, build_message, encode
+from imutrack.orientation.sample import Sample, Vec3
 
 
 def item(did, fmt, *values):

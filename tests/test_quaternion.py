@@ -8,9 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from imutrack.orientation import quaternion as quat
 from scipy.spatial.transform import Rotation, Slerp
-
-from orientation import quaternion as quat
 
 ONE = np.array([1.0, 0, 0, 0])
 I = np.array([0.0, 1, 0, 0])

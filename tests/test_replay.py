@@ -6,11 +6,10 @@ import threading
 
 import numpy as np
 import pytest
-
-from drivers.logs import CsvLogWriter, Recording
-from drivers.replay import ReplaySource, parse_replay_url
-from drivers.source import Source
-from orientation.sample import Sample, SampleBatch, Vec3
+from imutrack.drivers.logs import CsvLogWriter, Recording
+from imutrack.drivers.replay import ReplaySource, parse_replay_url
+from imutrack.drivers.source import Source
+from imutrack.orientation.sample import Sample, SampleBatch, Vec3
 
 
 class FakeTime:

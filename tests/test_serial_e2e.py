@@ -11,23 +11,19 @@ the rotation exp(w (t2 - t1) / 2) (the time base and the gyro path).
 """
 
 import math
-import os
 import re
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from orientation import quaternion as quat
-from simulator.profiles import ConstantRate
-
-from .serving import get_json, wait_for
+from imutrack.orientation import quaternion as quat
+from imutrack.simulator.profiles import ConstantRate
+from support import IMUTRACK
+from support.serving import get_json, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-ENV = {**os.environ, "PYTHONPATH": str(REPO)}
 RATE = ConstantRate().rate  # rad/s, the "constant" profile's body rate
 
 #: protocol -> (encoder options for simulate, extra serial URL options for serve)
@@ -44,7 +40,7 @@ PROTOCOLS = {
 
 def launch(*args):
     return subprocess.Popen(
-        [sys.executable, "-m", "service.cli", *map(str, args)], cwd=REPO, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        [IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
 
 
@@ -161,13 +157,13 @@ def test_record_raw_capture_replays_through_the_parser(tmp_path):
     try:
         pty = first_match(sim, r"on (\S+)")
         status = subprocess.run(
-            [sys.executable, "-m", "service.cli", "record", "--source", f"serial://{pty}?protocol=imutrack", "--duration", "1.5", "-o", str(log), "--raw", str(raw)],
-            cwd=REPO, env=ENV, capture_output=True, text=True, timeout=60,
+            [IMUTRACK, "record", "--source", f"serial://{pty}?protocol=imutrack", "--duration", "1.5", "-o", str(log), "--raw", str(raw)],
+            cwd=REPO, capture_output=True, text=True, timeout=60,
         )
     finally:
         stop(sim)
     assert status.returncode == 0, status.stderr
-    from drivers.logs import open_log
+    from imutrack.drivers.logs import open_log
 
     logged, captured = open_log(log), open_log(raw, protocol="imutrack")
     assert len(captured) >= len(logged) > 100

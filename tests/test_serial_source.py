@@ -4,14 +4,11 @@ import os
 import tty
 
 import pytest
-
-from drivers.protocols import encoder
-from drivers.serial_source import PortOpenError, SerialSource, open_port
-from drivers.url import parse_serial_url
-from orientation.sample import Sample, Vec3
-
-from .support import Running, wait_for
-
+from imutrack.drivers.protocols import encoder
+from imutrack.drivers.serial_source import PortOpenError, SerialSource, open_port
+from imutrack.drivers.url import parse_serial_url
+from imutrack.orientation.sample import Sample, Vec3
+from support import Running, wait_for
 
 
 class Pty:

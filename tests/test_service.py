@@ -2,46 +2,27 @@
 
 import json
 import math
-import os
 import re
 import signal
 import subprocess
-import sys
-import threading
 import urllib.error
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-from drivers.source import Source
-from orientation.fusion import FusionFilter
-from orientation import quaternion as quat
-from orientation.sample import Sample, Vec3
-from service.app import create_app
-from service.sources import SourceUrlError, open_source
-from service.tracker import Tracker
-from simulator.imu import ImuSpec
-from simulator.source import SimSource
-
-from .serving import get_json, running_server, wait_for
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionFilter
+from imutrack.orientation.sample import Sample, Vec3
+from imutrack.service.app import create_app
+from imutrack.service.sources import SourceUrlError, open_source
+from imutrack.service.tracker import Tracker
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.source import SimSource
+from support import IMUTRACK, SilentSource
+from support.serving import get_json, running_server, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-class SilentSource(Source):
-    """A source that is connected but delivers nothing until stopped."""
-
-    kind = "silent"
-    name = "silent"
-    sensors = frozenset({"gyr"})
-
-    def run(self, sink, stop: threading.Event) -> None:
-        stop.wait()
-
-    def status(self) -> dict:
-        return {"live": True}
 
 
 def test_orientation_is_503_before_the_first_sample():
@@ -184,12 +165,11 @@ def test_source_urls():
 def test_imutrack_serve_command():
     """The installed entry point's code, run as a process: serve, query, stop on SIGINT."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", "0"],
+        [IMUTRACK, "serve", "--port", "0"],
         cwd=REPO,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
     )
     try:
         line = process.stdout.readline()
@@ -206,11 +186,10 @@ def test_imutrack_serve_command():
 
 def test_serve_refuses_a_bad_source_clearly():
     result = subprocess.run(
-        [sys.executable, "-m", "service.cli", "serve", "--source", "bogus:thing", "--port", "0"],
+        [IMUTRACK, "serve", "--source", "bogus:thing", "--port", "0"],
         cwd=REPO,
         capture_output=True,
         text=True,
-        env={**os.environ, "PYTHONPATH": str(REPO)},
         timeout=60,
     )
     assert result.returncode == 2 and "unknown source kind" in result.stderr and "Traceback" not in result.stderr
@@ -227,7 +206,7 @@ def post(url: str, method: str = "POST") -> tuple[int, dict]:
 
 def test_marg_estimate_is_absolute_and_tare_and_reset_work():
     """Noisy simulated sensors at rest, tilted: marg converges to the true ENU orientation; tare/reset re-reference it."""
-    from simulator.profiles import Static
+    from imutrack.simulator.profiles import Static
 
     q_true = quat.from_euler_zyx([0.8, -0.3, 0.5])  # yaw 46 deg, pitch -17, roll 29
     source = SimSource(Static(q_true), rate_hz=200.0, seed=1, speed=8.0)

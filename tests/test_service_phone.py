@@ -11,17 +11,20 @@ import urllib.error
 import urllib.request
 
 import pytest
-
-from orientation import quaternion as quat
-from orientation.fusion import FusionFilter
-from service.app import create_app
-from service.sources import SourceUrlError, open_source
-from service.tracker import Tracker
-from simulator.imu import ImuSpec
-from simulator.phone import PhoneSensors, PhyphoxEmulator, SensorLoggerPusher, SensorServerEmulator
-from simulator.profiles import Static
-
-from .serving import get_json, running_server, wait_for
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionFilter
+from imutrack.service.app import create_app
+from imutrack.service.sources import SourceUrlError, open_source
+from imutrack.service.tracker import Tracker
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.phone import (
+    PhoneSensors,
+    PhyphoxEmulator,
+    SensorLoggerPusher,
+    SensorServerEmulator,
+)
+from imutrack.simulator.profiles import Static
+from support.serving import get_json, running_server, wait_for
 
 Q_TRUE = quat.from_euler_zyx([-2.0, 0.4, -0.6])
 
@@ -82,7 +85,7 @@ def test_sensor_logger_pushes_to_the_service():
 
 
 def test_push_endpoint_refuses_when_the_source_is_not_sensor_logger():
-    from .test_service import SilentSource
+    from support import SilentSource
 
     with running_server(create_app(Tracker(SilentSource(), FusionFilter()))) as url:
         status, answer = post(url + "/push/sensorlogger", b'{"payload": []}')

@@ -13,11 +13,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.spatial.transform import Rotation
-
-from orientation import integrate_gyro
-from orientation import quaternion as quat
-from simulator import (
+from imutrack.orientation import integrate_gyro
+from imutrack.orientation import quaternion as quat
+from imutrack.simulator import (
     PROFILES,
     Coning,
     ConstantRate,
@@ -28,6 +26,7 @@ from simulator import (
     Static,
     make_profile,
 )
+from scipy.spatial.transform import Rotation
 
 RATE = 200.0
 G = 9.80665

@@ -2,7 +2,7 @@
 
 import math
 
-from orientation.timebase import StepClock
+from imutrack.orientation.timebase import StepClock
 
 
 def steps(clock, times):

@@ -2,8 +2,12 @@
 
 import numpy as np
 import pytest
-
-from drivers.timestamps import DEFAULT_PERIOD, CounterUnwrapper, HostClock, TimeGuard
+from imutrack.drivers.timestamps import (
+    DEFAULT_PERIOD,
+    CounterUnwrapper,
+    HostClock,
+    TimeGuard,
+)
 
 
 def test_counter_unwrapper_adds_the_modulus_at_each_wrap():

@@ -9,7 +9,7 @@ MissingDependencyError naming the extra to install.
 from .capture import read_capture
 from .csvlog import CsvLogWriter, read_imutrack_csv
 from .detect import READERS, detect_format, open_log
-from .errors import LogFormatError, MissingDependencyError
+from imutrack.errors import LogFormatError, MissingDependencyError
 from .recording import Recording
 
 __all__ = [

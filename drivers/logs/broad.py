@@ -13,9 +13,9 @@ import os
 
 import numpy as np
 
-from orientation.sample import SampleBatch
+from imutrack.orientation.sample import SampleBatch
 
-from .errors import LogFormatError, require
+from imutrack.errors import LogFormatError, require
 from .recording import Recording
 
 __all__ = ["read_broad", "is_broad_head", "HDF5_MAGIC", "MAT_MAGIC"]

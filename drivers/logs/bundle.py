@@ -9,7 +9,7 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path, PurePosixPath
 
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError
 
 __all__ = ["Bundle"]
 

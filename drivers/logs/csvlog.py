@@ -39,9 +39,9 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from orientation.sample import Sample, SampleBatch
+from imutrack.orientation.sample import Sample, SampleBatch
 
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError
 from .merge import measured_rate
 from .recording import Recording
 from .table import parse_table, timed

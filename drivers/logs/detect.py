@@ -17,7 +17,7 @@ from .broad import is_broad_head, read_broad
 from .bundle import Bundle
 from .capture import read_capture
 from .csvlog import is_imutrack_csv, read_imutrack_csv
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError, UsageError
 from .euroc import find_euroc_imu, is_euroc_header, read_euroc
 from .phyphox import is_phyphox_bundle, is_phyphox_header, read_phyphox
 from .recording import Recording
@@ -92,17 +92,20 @@ def open_log(path, *, format: str | None = None, protocol: str | None = None, **
     kept (ReplaySource drops repeats); a truncated last row is dropped and counted in
     metadata["skipped_rows"]; any other bad row is a LogFormatError with file:line.
     """
-    if protocol is not None:
-        return read_capture(path, protocol, **options)
-    if format is not None:
-        if format not in READERS:
-            raise ValueError(f"unknown log format '{format}' (known: {', '.join(READERS)})")
-        name, target = format, Path(path)
-    else:
-        name, target = detect_format(path)
-    reader = READERS[name]
     try:
-        inspect.signature(reader).bind(target, **options)
-    except TypeError as exc:
-        raise ValueError(f"the {name} reader does not take these options: {exc}") from None
-    return reader(target, **options)
+        if protocol is not None:
+            return read_capture(path, protocol, **options)
+        if format is not None:
+            if format not in READERS:
+                raise UsageError(f"unknown log format '{format}' (known: {', '.join(READERS)})")
+            name, target = format, Path(path)
+        else:
+            name, target = detect_format(path)
+        reader = READERS[name]
+        try:
+            inspect.signature(reader).bind(target, **options)
+        except TypeError as exc:
+            raise UsageError(f"the {name} reader does not take these options: {exc}") from None
+        return reader(target, **options)
+    except OSError as exc:  # a file that vanished or cannot be read midway
+        raise LogFormatError(path, f"cannot read ({exc.strerror or exc})") from None

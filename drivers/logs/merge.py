@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from orientation import quaternion as quat
+from imutrack.orientation import quaternion as quat
 
 __all__ = ["median_period", "measured_rate", "bracket", "interpolate_linear", "interpolate_slerp"]
 

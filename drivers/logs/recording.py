@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orientation.sample import SampleBatch
+from imutrack.orientation.sample import SampleBatch
 
 __all__ = ["Recording"]
 

@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from orientation.sample import SampleBatch
+from imutrack.orientation.sample import SampleBatch
 
 from .bundle import Bundle
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import parse_table, timed

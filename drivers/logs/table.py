@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError
 
 __all__ = ["Table", "parse_table", "timed", "STANDARD_GRAVITY"]
 

@@ -21,10 +21,10 @@ import re
 
 import numpy as np
 
-from orientation.sample import SampleBatch
+from imutrack.orientation.sample import SampleBatch
 
 from .bundle import Bundle
-from .errors import LogFormatError
+from imutrack.errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import STANDARD_GRAVITY, Table, parse_table, timed

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.sample import Sample, Vec3
 
 __all__ = ["SensorMerger", "KINDS"]
 

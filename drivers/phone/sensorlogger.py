@@ -46,7 +46,7 @@ import math
 import threading
 from collections import deque
 
-from orientation.sample import Vec3
+from imutrack.orientation.sample import Vec3
 
 from ..logs.sensorlogger import acceleration_sign
 from ..source import Sink, Source

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 
-from drivers.timestamps import TimeGuard
+from imutrack.drivers.timestamps import TimeGuard
 
 from ..source import Sink
 from .merge import SensorMerger

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from orientation.sample import Sample
+from imutrack.orientation.sample import Sample
 
 from .base import Parser
 

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import re
 
-from orientation.sample import Sample
+from imutrack.orientation.sample import Sample
 
 __all__ = ["Parser", "LineParser", "parse_mag_scale", "new_vec3", "NONFINITE_WORDS", "VALUE_LIMIT"]
 

@@ -36,7 +36,7 @@ A C snippet that prints it::
 from __future__ import annotations
 
 from math import hypot
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, LineParser, new_vec3

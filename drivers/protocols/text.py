@@ -27,7 +27,7 @@ from __future__ import annotations
 from math import hypot
 from operator import itemgetter
 
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, LineParser, new_vec3

@@ -21,8 +21,8 @@ carry the host arrival time.
 from __future__ import annotations
 
 from math import hypot
-from orientation.quaternion import to_euler_zyx
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.quaternion import to_euler_zyx
+from imutrack.orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3
 from .checksum import HEX_BYTE, crc16_xmodem, parse_hex, xor8, xor_prefix

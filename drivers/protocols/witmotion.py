@@ -42,8 +42,8 @@ from datetime import datetime
 
 import numpy as np
 
-from orientation.quaternion import to_euler_zyx
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.quaternion import to_euler_zyx
+from imutrack.orientation.sample import Sample, Vec3
 
 from .base import Parser, new_vec3, parse_mag_scale
 from .units import DEG, G

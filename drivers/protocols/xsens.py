@@ -35,7 +35,7 @@ from math import hypot
 import struct
 from operator import itemgetter
 
-from orientation.sample import Sample, Vec3
+from imutrack.orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper
 from .base import VALUE_LIMIT, Parser, new_vec3, parse_mag_scale

@@ -6,11 +6,7 @@ import signal
 import sys
 import threading
 
-__all__ = ["CommandError", "Progress", "stop_on_signals"]
-
-
-class CommandError(Exception):
-    """A user-facing failure: printed as ``imutrack COMMAND: message``, exit status 2."""
+__all__ = ["Progress", "stop_on_signals"]
 
 
 def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> None:

@@ -23,11 +23,13 @@ import sys
 
 import numpy as np
 
-from orientation import quaternion as quat
-from orientation.fusion import MODES, fuse
-from orientation.metrics import error_angles, rmse_deg
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import MODES, fuse
+from imutrack.orientation.metrics import error_angles, rmse_deg
 
-from .common import CommandError, Progress
+from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
+
+from .common import Progress
 
 __all__ = ["add_parser", "estimate_recording"]
 
@@ -67,7 +69,7 @@ def _first_valid_reference(recording) -> int:
     """Index of the first sample with a reference orientation (whether or not it is scored)."""
     valid = np.all(np.isfinite(recording.reference), axis=1)
     if not valid.any():
-        raise CommandError("the log's reference orientation has no valid sample")
+        raise UsageError("the log's reference orientation has no valid sample")
     return int(np.argmax(valid))
 
 
@@ -113,12 +115,12 @@ def _write(path: str, recording, q: np.ndarray, result, args) -> None:
                 out.write((row * len(chunk)) % tuple(chunk.ravel().tolist()))
                 progress.update(start + len(chunk))
     except OSError as exc:
-        raise CommandError(f"{path}: {exc.strerror or exc}") from None
+        raise ImutrackError(f"{path}: {exc.strerror or exc}") from None
 
 
 def _compare(recording, q: np.ndarray, result, args) -> None:
     if recording.reference is None:
-        raise CommandError(f"{args.log}: this log carries no reference orientation to compare with")
+        raise UsageError(f"{args.log}: this log carries no reference orientation to compare with")
     valid = _reference_mask(recording)
     errors = error_angles(q, recording.reference)
     total, heading, inclination = (rmse_deg(a, valid) for a in (errors.total, errors.heading, errors.inclination))
@@ -131,13 +133,9 @@ def _compare(recording, q: np.ndarray, result, args) -> None:
 
 
 def _plot(path: str, recording, q, errors, valid) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise CommandError("--plot needs matplotlib: pip install 'imutrack[plot]'") from None
+    matplotlib = require("matplotlib", "plot", "--plot")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
     t = recording.batch.t - recording.batch.t[0]
     est = np.degrees(quat.to_euler_zyx(q))
     ref = np.degrees(quat.to_euler_zyx(np.where(np.isfinite(recording.reference), recording.reference, 1.0)))
@@ -159,21 +157,16 @@ def _plot(path: str, recording, q, errors, valid) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.logs import LogFormatError, MissingDependencyError, open_log
+    from imutrack.drivers.logs import open_log
 
     if not args.output and not args.compare:
-        raise CommandError("nothing to do: give --output OUT.csv and/or --compare")
+        raise UsageError("nothing to do: give --output OUT.csv and/or --compare")
     if args.plot and not args.compare:
-        raise CommandError("--plot goes with --compare")
+        raise UsageError("--plot goes with --compare")
     options = {k: v for k, v in (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate)) if v is not None}
-    try:
-        recording = open_log(args.log, **options)
-    except (LogFormatError, MissingDependencyError, ValueError) as exc:
-        raise CommandError(str(exc)) from None
-    except OSError as exc:
-        raise CommandError(f"{args.log}: {exc.strerror or exc}") from None
+    recording = open_log(args.log, **options)
     if len(recording) == 0:
-        raise CommandError(f"{args.log}: no samples")
+        raise LogFormatError(args.log, "no samples")
     q, result = estimate_recording(recording, args.mode, args.offline, align_to_reference=args.compare)
     if args.output:
         _write(args.output, recording, q, result, args)

@@ -16,8 +16,10 @@ import contextlib
 import sys
 import threading
 
+from imutrack.errors import ImutrackError, UsageError
+
 from ..sources import open_source
-from .common import CommandError, stop_on_signals
+from .common import stop_on_signals
 
 __all__ = ["add_parser"]
 
@@ -33,11 +35,11 @@ def add_parser(commands) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drivers.logs import CsvLogWriter
+    from imutrack.drivers.logs import CsvLogWriter
 
     source = open_source(args.source)
     if args.raw and not hasattr(source, "raw_sink"):
-        raise CommandError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
+        raise UsageError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
     metadata = {
         "device": source.name,
         "protocol": getattr(source, "protocol", ""),
@@ -48,14 +50,14 @@ def run(args: argparse.Namespace) -> int:
         # source may reveal its magnetometer only once its protocol is detected.
         writer = CsvLogWriter(args.output, ("gyr", "acc", "mag"), metadata, flush_interval_s=args.flush_interval)
     except (OSError, ValueError) as exc:
-        raise CommandError(f"{args.output}: {exc}") from None
+        raise ImutrackError(f"{args.output}: {exc}") from None
     with contextlib.ExitStack() as cleanup:
         cleanup.callback(writer.close)
         if args.raw:
             try:
                 raw = cleanup.enter_context(open(args.raw, "ab"))
             except OSError as exc:
-                raise CommandError(f"{args.raw}: {exc.strerror or exc}") from None
+                raise ImutrackError(f"{args.raw}: {exc.strerror or exc}") from None
             source.raw_sink = raw.write
         stop = threading.Event()
         stop_on_signals(stop, args.duration)

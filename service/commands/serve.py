@@ -6,10 +6,11 @@ import argparse
 import signal
 import socket
 
-from orientation.fusion import MODES, FusionFilter
+from imutrack.orientation.fusion import MODES, FusionFilter
+
+from imutrack.errors import ImutrackError
 
 from ..sources import open_source
-from .common import CommandError
 
 __all__ = ["add_parser"]
 
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         sock = socket.create_server((args.host, args.port))
     except OSError as exc:
-        raise CommandError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from None
+        raise ImutrackError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
     print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /, /orientation, /stream, /health, /docs)", flush=True)
     # Live streams never end by themselves: give them 2 s to go when the server stops.

@@ -11,11 +11,13 @@ import argparse
 import sys
 import threading
 
-from simulator.imu import ImuSpec
-from simulator.profiles import PROFILES
-from simulator.source import SimSource
+from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.profiles import PROFILES
+from imutrack.simulator.source import SimSource
 
-from .common import CommandError, stop_on_signals
+from imutrack.errors import UsageError
+
+from .common import stop_on_signals
 
 __all__ = ["add_parser"]
 
@@ -52,14 +54,14 @@ def _options(pairs: list[str]) -> dict:
     for pair in pairs:
         key, sep, value = pair.partition("=")
         if not sep or not key:
-            raise CommandError(f"--option wants KEY=VALUE, got {pair!r}")
+            raise UsageError(f"--option wants KEY=VALUE, got {pair!r}")
         options[key] = _value(value)
     return options
 
 
 def _serial_url(path: str, protocol: str, options: dict, rate_hz: float) -> str:
     """The serial:// URL that reads this device back: the parser options it shares, and its rate."""
-    from drivers.protocols import PROTOCOLS
+    from imutrack.drivers.protocols import PROTOCOLS
 
     shared = {k: v for k, v in options.items() if k in PROTOCOLS[protocol].options}
     query = "".join(f"&{k}={v}" for k, v in shared.items())
@@ -67,7 +69,7 @@ def _serial_url(path: str, protocol: str, options: dict, rate_hz: float) -> str:
 
 
 def _write_log(source: SimSource, path: str, duration: float) -> int:
-    from drivers.logs import CsvLogWriter
+    from imutrack.drivers.logs import CsvLogWriter
 
     batch, truth = source.imu.generate(duration)
     metadata = {
@@ -85,11 +87,11 @@ def run(args: argparse.Namespace) -> int:
     try:
         source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=ImuSpec.ideal() if args.ideal else None, speed=args.speed)
     except ValueError as exc:
-        raise CommandError(str(exc)) from None
+        raise UsageError(str(exc)) from None
     if args.output:
         return _write_log(source, args.output, 60.0 if args.duration is None else args.duration)
-    from simulator.device import SimulatedDevice
-    from simulator.pty import PtyDevice
+    from imutrack.simulator.device import SimulatedDevice
+    from imutrack.simulator.pty import PtyDevice
 
     stop = threading.Event()
     stop_on_signals(stop, None if args.duration is None else args.duration / args.speed)
@@ -105,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             SimulatedDevice(source, args.protocol, write, **options).run(stop)
         except (ValueError, TypeError) as exc:
-            raise CommandError(str(exc)) from None
+            raise UsageError(str(exc)) from None
         except BrokenPipeError:
             pass
         return 0
@@ -113,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             simulated = SimulatedDevice(source, args.protocol, device.write, **options)
         except (ValueError, TypeError) as exc:
-            raise CommandError(str(exc)) from None
+            raise UsageError(str(exc)) from None
         print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
         print(f"  serve it with: imutrack serve --source '{_serial_url(device.name, args.protocol, options, args.rate)}'", flush=True)
         simulated.run(stop)

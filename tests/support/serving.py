@@ -11,7 +11,7 @@ from contextlib import contextmanager
 
 import uvicorn
 
-from .support import wait_for
+from . import wait_for
 
 
 @contextmanager

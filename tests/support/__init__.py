@@ -1,11 +1,23 @@
-"""Test helpers shared by the suite: waiting on a condition, running a Source in a thread."""
+"""Test helpers shared by the suite: the installed command, waiting on a condition, running a Source in a thread."""
 
 from __future__ import annotations
 
+import shutil
+import sys
 import threading
 import time
+from pathlib import Path
 
-from orientation.sample import Sample
+from imutrack.drivers.source import Source
+from imutrack.orientation.sample import Sample
+
+#: The installed ``imutrack`` console script (beside this interpreter in a virtual environment):
+#: the suite runs the command as a user would, never the checkout's modules.
+IMUTRACK = str(Path(sys.executable).with_name("imutrack")) if Path(sys.executable).with_name("imutrack").exists() else shutil.which("imutrack")
+
+#: The BROAD recordings (../shared/broad beside the checkout), where they exist: CI has them, a
+#: fresh machine may not, so tests that read them take the ``broad_trials`` fixture (conftest.py).
+BROAD = Path(__file__).resolve().parents[2].parent / "shared" / "broad"
 
 #: s, generous: the machine may be shared. Conditions are polled, never timed.
 TIMEOUT = 20.0
@@ -61,3 +73,17 @@ class Running:
         self.thread.join(TIMEOUT)
         assert not self.thread.is_alive(), "run() did not return after stop was set"
         assert not self.errors, f"run() raised {self.errors[0]!r}"
+
+
+class SilentSource(Source):
+    """A source that is connected but delivers nothing until stopped."""
+
+    kind = "silent"
+    name = "silent"
+    sensors = frozenset({"gyr"})
+
+    def run(self, sink, stop: threading.Event) -> None:
+        stop.wait()
+
+    def status(self) -> dict:
+        return {"live": True}
