@@ -1,33 +1,53 @@
-"""BROAD benchmark: imutrack's fusion against peers on the recorded trials.
+"""BROAD benchmark: imutrack's fusion, cross-validated, against its peers in the same run.
 
 Usage (from the repository root):
-    python bench/broad.py [--data DIR] [--quick] [--set name=value ...] [--only imutrack]
+    python bench/broad.py [--data DIR] [--folds 5] [--jobs 1] [--no-search] [--quick]
+                          [--set name=value ...]
 
-For each trial in DIR/*.hdf5 (default: ../shared/broad next to the repository):
-rate = attribute sampling_rate, t = k / rate, reference opt_quat (NaN where missing),
-scored on the ``movement`` samples with orientation.metrics (RMS of the total error,
-deg; inclination RMS for 6D estimators). One parameter set for all trials.
+Data: every BROAD trial in DIR (default ../shared/broad next to the repository), HDF5 or
+MATLAB .mat, read by imutrack's own reader; DIR/trials.json names each trial's groups.
+A trial's score is BROAD's: the RMS over its ``movement`` samples of the total error angle
+(deg; inclination for 6D estimators); a method's score is the mean over trials.
 
-Methods: imutrack marg online / offline, imutrack imu online (inclination), vqf 9D
-online (VQF(Ts).updateBatch), vqf offline (offlineVQF), vqf 6D (inclination),
-Madgwick (ahrs, gain 0.12, MARG; its earth frame is North-West-Up, turned to ENU by
-+90 deg about z), gyro only (integration from the first valid reference).
+Validation. The parameters chosen by search are few and physical (GRID: time constants,
+the magnetometer's latency, the gyro's scale-factor uncertainty), on a coarse grid that is
+evaluated once on every trial. The procedure "take the grid point with the lowest mean
+online score on the trials given" is then
+* cross-validated: the trials are dealt into --folds folds stratified by BROAD group
+  (rotation, translation, combined, tapping, vibration, stationary magnet, attached magnet;
+  each group spread over the folds in name order); for each fold the point is chosen on
+  the other folds only and scored on the held-out trials; the out-of-fold scores (online
+  and offline, the offline smoother using the same parameters) give the cross-validated
+  mean, worst trial and group table;
+* run on all trials: that point is the shipped default (FusionParams()); the bench says
+  so, or warns when the defaults differ from the pick.
+In-sample figures are the defaults scored on all trials (the trials they were chosen on).
+--no-search scores the defaults (with --set overrides) only.
 
-Data: BROAD (D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6(7), 2021), CC BY 4.0.
+Peers, in the same run: vqf online (VQF(Ts).updateBatch, full 9D) and offline
+(offlineVQF), vqf 6D (inclination), Madgwick (ahrs, gain 0.12, MARG; North-West-Up turned
+to ENU by +90 deg about z; skipped with --quick), gyro only (from the first valid
+reference). Speed: samples per second of imutrack's compiled batch filter (fuse, marg,
+online) and of vqf's 9D updateBatch over all trials, best of three, and their ratio.
+
+Data: BROAD (D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD - A Benchmark for Robust
+Inertial Orientation Estimation", Data 6(7), 2021, doi:10.3390/data6070072), CC BY 4.0.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
+import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
 
 from imutrack.drivers.logs import open_log  # noqa: E402
 from imutrack.orientation import integrate_gyro, quaternion as quat  # noqa: E402
@@ -37,10 +57,23 @@ from imutrack.orientation.sample import SampleBatch  # noqa: E402
 
 NWU_TO_ENU = quat.from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)
 
+#: The searched parameters and their coarse grids (physical units, see FusionParams).
+GRID = {
+    "tau_acc": (1.5, 2.0, 3.0),
+    "tau_mag": (40.0, 80.0, 160.0),
+    "mag_delay": (0.0, 0.005, 0.01),
+    "gyro_scale_sigma": (0.002, 0.004, 0.008),
+}
+
+#: The BROAD groups a trial is stratified by: its disturbance, else its motion.
+GROUPS = ("rotation", "translation", "combined", "tapping", "vibration", "stationary_magnet",
+          "attached_magnet", "office_environment", "mixed")
+
 
 @dataclasses.dataclass
 class Trial:
     name: str
+    group: str
     rate: float
     gyr: np.ndarray
     acc: np.ndarray
@@ -52,22 +85,46 @@ class Trial:
     def t(self) -> np.ndarray:
         return np.arange(len(self.gyr)) / self.rate
 
+    def batch(self, with_mag: bool = True) -> SampleBatch:
+        return SampleBatch(self.t, self.gyr, self.acc, self.mag if with_mag else None)
+
 
 def load_trials(data: Path) -> list[Trial]:
-    """Every BROAD trial in ``data``, read by imutrack's own BROAD reader."""
+    """Every BROAD trial in ``data`` (HDF5 and .mat), read by imutrack's own BROAD reader."""
+    info = json.loads((data / "trials.json").read_text())["trials"] if (data / "trials.json").exists() else {}
     trials = []
-    for path in sorted(data.glob("*.hdf5")):
+    for path in sorted(p for p in data.glob("*") if p.suffix in (".hdf5", ".mat")):
+        groups = info.get(path.stem, {}).get("groups", [])
+        group = next((g for g in GROUPS if g in groups), "other")
         recording = open_log(path)
         batch = recording.batch
-        trials.append(Trial(path.stem, float(recording.metadata["rate_hz"]), batch.gyr, batch.acc, batch.mag,
-                            recording.reference, recording.reference_valid))
+        trials.append(Trial(path.stem, group, float(recording.metadata["rate_hz"]), batch.gyr, batch.acc,
+                            batch.mag, recording.reference, recording.reference_valid))
     return trials
 
 
-def imutrack(params, mode, offline):
+def folds_of(trials: list[Trial], k: int) -> list[int]:
+    """Fold index per trial: each group's trials (in name order) dealt round the folds, the
+    dealing continuing from group to group so the folds stay balanced."""
+    fold = [0] * len(trials)
+    counter = 0
+    for group in sorted({tr.group for tr in trials}, key=lambda g: GROUPS.index(g) if g in GROUPS else 99):
+        for i in (i for i, tr in enumerate(trials) if tr.group == group):
+            fold[i] = counter % k
+            counter += 1
+    return fold
+
+
+def score(q, tr: Trial, metric: str = "total") -> float:
+    angles = error_angles(q, tr.ref)
+    return rmse_deg(angles.inclination if metric == "inclination" else angles.total, tr.movement)
+
+
+# --- methods ---------------------------------------------------------------------------
+
+def imutrack(params: FusionParams, mode: str = "marg", offline: bool = False):
     def run(tr: Trial):
-        batch = SampleBatch(tr.t, tr.gyr, tr.acc, tr.mag if mode == "marg" else None)
-        return fuse(batch, params, mode=mode, offline=offline).q
+        return fuse(tr.batch(mode == "marg"), params, mode=mode, offline=offline).q
     return run
 
 
@@ -100,63 +157,184 @@ def gyro_only(tr: Trial):
     return q
 
 
-def score(q, tr: Trial, metric: str) -> float:
-    angles = error_angles(q, tr.ref)
-    return rmse_deg(angles.inclination if metric == "inclination" else angles.total, tr.movement)
+# --- search and cross-validation --------------------------------------------------------
+
+_TRIALS: list[Trial] = []
 
 
-def parse_overrides(items) -> FusionParams:
+def _init_worker(data: Path) -> None:
+    global _TRIALS
+    _TRIALS = load_trials(data)
+
+
+def _score_point(point: dict) -> list[float]:
+    params = dataclasses.replace(FusionParams(), **point)
+    return [score(imutrack(params)(tr), tr) for tr in _TRIALS]
+
+
+def grid_points(grid: dict) -> list[dict]:
+    return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
+
+
+def evaluate_grid(data: Path, trials: list[Trial], points: list[dict], jobs: int) -> np.ndarray:
+    """Online scores (points, trials) of every grid point on every trial."""
+    global _TRIALS
+    if jobs > 1:
+        with ProcessPoolExecutor(jobs, initializer=_init_worker, initargs=(data,)) as pool:
+            return np.array(list(pool.map(_score_point, points)))
+    _TRIALS = trials
+    return np.array([_score_point(p) for p in points])
+
+
+def pick(scores: np.ndarray, rows) -> int:
+    """Index of the grid point with the lowest mean score over trial indices ``rows``."""
+    return int(np.argmin(scores[:, rows].mean(axis=1)))
+
+
+# --- reporting ---------------------------------------------------------------------------
+
+def timed(run, trials):
+    """(scores, samples per second) of a method over the trials."""
+    scores, elapsed, n = [], 0.0, 0
+    for tr in trials:
+        t0 = time.perf_counter()
+        q = run(tr)
+        elapsed += time.perf_counter() - t0
+        n += len(tr.gyr)
+        scores.append(q)
+    return scores, n / elapsed
+
+
+def speed(run, trials, repeats: int = 3) -> float:
+    """Best samples per second over ``repeats`` runs of all trials."""
+    best = 0.0
+    for _ in range(repeats):
+        best = max(best, timed(run, trials)[1])
+    return best
+
+
+def describe(point: dict) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in point.items())
+
+
+def parse_overrides(items) -> dict:
     base = FusionParams()
     kwargs = {}
     for item in items:
         name, _, value = item.partition("=")
         current = getattr(base, name)
         kwargs[name] = (value.lower() in ("1", "true", "yes")) if isinstance(current, bool) else float(value)
-    return dataclasses.replace(base, **kwargs)
+    return kwargs
+
+
+def table(rows, header):
+    widths = [max(len(str(r[i])) for r in rows + [header]) for i in range(len(header))]
+    line = "  ".join(f"{h:>{w}}" if i else f"{h:<{w}}" for i, (h, w) in enumerate(zip(header, widths)))
+    print(line)
+    print("-" * len(line))
+    for r in rows:
+        print("  ".join(f"{c:>{w}}" if i else f"{c:<{w}}" for i, (c, w) in enumerate(zip(r, widths))))
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", type=Path, default=REPO.parent / "shared" / "broad")
+    ap.add_argument("--folds", type=int, default=5)
+    ap.add_argument("--jobs", type=int, default=1, help="processes for the grid (the machine is shared: 1 or 2)")
+    ap.add_argument("--no-search", action="store_true", help="score the defaults (and --set) only, no cross-validation")
     ap.add_argument("--quick", action="store_true", help="skip the slow peers (Madgwick)")
-    ap.add_argument("--only", choices=("imutrack", "all"), default="all")
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="FusionParams overrides")
     args = ap.parse_args(argv)
     trials = load_trials(args.data)
     if not trials:
         print(f"no trials in {args.data}", file=sys.stderr)
         return 1
-    params = parse_overrides(args.set)
-    methods = [
-        ("imutrack marg", imutrack(params, "marg", False), "total"),
-        ("imutrack marg offline", imutrack(params, "marg", True), "total"),
-        ("imutrack imu (incl)", imutrack(params, "imu", False), "inclination"),
-    ]
-    if args.only == "all":
-        methods += [
-            ("vqf 9D", vqf_online("quat9D"), "total"),
-            ("vqf offline", vqf_offline, "total"),
-            ("vqf 6D (incl)", vqf_online("quat6D"), "inclination"),
-            ("gyro only", gyro_only, "total"),
-        ]
-        if not args.quick:
-            methods.append(("madgwick 0.12", madgwick, "total"))
-    if params != FusionParams():
-        print("params:", {k: v for k, v in dataclasses.asdict(params).items()
-                          if v != getattr(FusionParams(), k)})
-    fuse(SampleBatch(trials[0].t[:10], trials[0].gyr[:10], trials[0].acc[:10], trials[0].mag[:10]))  # compile
-    names = [tr.name[:24] for tr in trials]
-    print(f"{'method':24s} " + " ".join(f"{n[:6]:>6s}" for n in names) + "   mean   Msamples/s")
-    for label, run, metric in methods:
-        scores, elapsed, n = [], 0.0, 0
-        for tr in trials:
-            t0 = time.perf_counter()
-            q = run(tr)
-            elapsed += time.perf_counter() - t0
-            n += len(tr.gyr)
-            scores.append(score(q, tr, metric))
-        print(f"{label:24s} " + " ".join(f"{s:6.2f}" for s in scores)
-              + f" {np.mean(scores):6.3f}   {n / elapsed / 1e6:7.3f}", flush=True)
+    overrides = parse_overrides(args.set)
+    defaults = dataclasses.replace(FusionParams(), **overrides)
+    names = [tr.name for tr in trials]
+    fuse(trials[0].batch())  # compile
+    print(f"BROAD: {len(trials)} trials in {args.data} (D. Laidig, M. Caruso, A. Cereatti, T. Seel, "
+          "Data 6(7), 2021, CC BY 4.0)\n")
+
+    # In-sample: the defaults on every trial.
+    on, _ = timed(imutrack(defaults), trials)
+    on = [score(q, tr) for q, tr in zip(on, trials)]
+    off = [score(imutrack(defaults, offline=True)(tr), tr) for tr in trials]
+
+    cv_on = cv_off = None
+    if not args.no_search:
+        points = grid_points(GRID)
+        t0 = time.perf_counter()
+        scores = evaluate_grid(args.data, trials, points, args.jobs)
+        print(f"grid: {len(points)} points of {', '.join(GRID)} on {len(trials)} trials "
+              f"({time.perf_counter() - t0:.0f} s)")
+        fold = folds_of(trials, args.folds)
+        cv_on = [0.0] * len(trials)
+        cv_off = [0.0] * len(trials)
+        print(f"\ncross-validation: {args.folds} folds stratified by group; the point chosen on the other folds")
+        for f in range(args.folds):
+            test = [i for i in range(len(trials)) if fold[i] == f]
+            train = [i for i in range(len(trials)) if fold[i] != f]
+            best = pick(scores, train)
+            params = dataclasses.replace(FusionParams(), **points[best])
+            for i in test:
+                cv_on[i] = float(scores[best, i])
+                cv_off[i] = score(imutrack(params, offline=True)(trials[i]), trials[i])
+            print(f"  fold {f}: held out {', '.join(names[i][:2] for i in test):14s} "
+                  f"chose {describe(points[best])}")
+        best = pick(scores, list(range(len(trials))))
+        chosen = dataclasses.replace(FusionParams(), **points[best])
+        print(f"  all trials: chose {describe(points[best])}")
+        if chosen == defaults:
+            print("  the shipped defaults (FusionParams()) are this choice")
+        else:
+            shipped = {k: getattr(defaults, k) for k in GRID}
+            print(f"  WARNING: the defaults ({describe(shipped)}) are not the procedure's choice")
+
+    peers = [("vqf online", vqf_online("quat9D")), ("vqf offline", vqf_offline)]
+    peer_scores = {label: [score(run(tr), tr) for tr in trials] for label, run in peers}
+
+    header = ["trial", "group", "online", "offline"]
+    if cv_on is not None:
+        header += ["online CV", "offline CV"]
+    header += [label for label, _ in peers]
+    rows = []
+    for i, tr in enumerate(trials):
+        row = [tr.name, tr.group, f"{on[i]:.2f}", f"{off[i]:.2f}"]
+        if cv_on is not None:
+            row += [f"{cv_on[i]:.2f}", f"{cv_off[i]:.2f}"]
+        row += [f"{peer_scores[label][i]:.2f}" for label, _ in peers]
+        rows.append(row)
+    columns = [on, off] + ([cv_on, cv_off] if cv_on is not None else []) + [peer_scores[label] for label, _ in peers]
+    rows.append(["mean", ""] + [f"{np.mean(c):.3f}" for c in columns])
+    worst = [f"{max(c):.2f} ({names[int(np.argmax(c))][:2]})" for c in columns]
+    rows.append(["worst", ""] + worst)
+    print("\nmean total RMSE (deg), imutrack marg; online/offline: the defaults (in-sample); "
+          "CV: out-of-fold\n")
+    table(rows, header)
+
+    print("\nper group (mean over its trials)\n")
+    group_rows = []
+    for group in [g for g in GROUPS if any(tr.group == g for tr in trials)]:
+        idx = [i for i, tr in enumerate(trials) if tr.group == group]
+        group_rows.append([f"{group} ({len(idx)})", ""] + [f"{np.mean([c[i] for i in idx]):.2f}" for c in columns])
+    table(group_rows, header)
+
+    print("\nother methods (mean over all trials)\n")
+    others = [("imutrack imu (inclination)", imutrack(defaults, "imu"), "inclination"),
+              ("vqf 6D (inclination)", vqf_online("quat6D"), "inclination"),
+              ("gyroscope only", gyro_only, "total")]
+    if not args.quick:
+        others.append(("Madgwick (ahrs, gain 0.12)", madgwick, "total"))
+    other_rows = []
+    for label, run, metric in others:
+        other_rows.append([label, f"{np.mean([score(run(tr), tr, metric) for tr in trials]):.3f}"])
+    table(other_rows, ["method", "mean RMSE"])
+
+    ours = speed(imutrack(defaults), trials)
+    theirs = speed(vqf_online("quat9D"), trials)
+    print(f"\nspeed (best of 3 over all trials): imutrack fuse marg online {ours / 1e6:.2f} M samples/s, "
+          f"vqf 9D updateBatch {theirs / 1e6:.2f} M samples/s: ratio {ours / theirs:.2f}")
     return 0
 
 

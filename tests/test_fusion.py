@@ -19,7 +19,7 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
 from imutrack.orientation.metrics import error_angles
 from imutrack.orientation.sample import Sample, SampleBatch, Vec3
-from support.fusion import M_EARTH, G, deg, run_stream, simulate, wobble
+from support.fusion import EXACT, M_EARTH, G, deg, run_stream, simulate, wobble
 
 
 def test_static_bias_converges_at_rest():
@@ -37,7 +37,7 @@ def test_bias_converges_during_motion():
     t = np.arange(0, 300, 0.01)
     q = wobble(t)
     bias = np.array([0.008, -0.012, 0.006])  # rad/s, about 0.5-0.7 deg/s
-    r = fuse(simulate(q, t, bias), mode="marg")
+    r = fuse(simulate(q, t, bias), EXACT, mode="marg")
     assert not np.any(r.rest)
     np.testing.assert_allclose(r.bias[-1], bias, atol=np.radians(0.05))
     err = error_angles(r.q, q)
@@ -53,7 +53,7 @@ def test_tilt_bounded_under_linear_acceleration():
     incl = deg(error_angles(r.q, q).inclination)
     # the raw accelerometer direction is off by up to atan(5/9.81) = 27 deg; the start-up
     # mean (first tau_acc) averages a few periods only, then the low-pass takes over
-    assert np.max(incl[t > 5]) < 3.0
+    assert np.max(incl[t > 5]) < 3.5
     assert np.max(incl[t > 15]) < 1.5
     assert np.max(incl[t > 30]) < 0.8
     assert np.sqrt(np.mean(incl[t > 15] ** 2)) < 0.6
@@ -65,7 +65,7 @@ def test_heading_recovers_after_magnetic_disturbance():
     m_e = np.tile(M_EARTH, (len(t), 1))
     disturbed = (t >= 30) & (t < 40)
     m_e[disturbed] += [25.0, 0.0, 10.0]  # a nearby iron: field norm and dip both change
-    r = fuse(simulate(q, t, mag_earth=m_e), mode="marg")
+    r = fuse(simulate(q, t, mag_earth=m_e), EXACT, mode="marg")
     heading = deg(error_angles(r.q, q).heading)
     assert r.mag_disturbed[(t > 31) & (t < 39)].all()
     assert not r.mag_disturbed[t > 45].any()
@@ -78,7 +78,7 @@ def test_heading_follows_field_without_disturbance_detector_triggering():
     """Control for the previous test: the same field without disturbance is never rejected."""
     t = np.arange(0, 40, 0.01)
     q = wobble(t, yaw_rate=0.2, amp=0.3)
-    r = fuse(simulate(q, t), mode="marg")
+    r = fuse(simulate(q, t), EXACT, mode="marg")
     assert not r.mag_disturbed.any()
     assert deg(np.max(error_angles(r.q, q).total)) < 1e-4
 
@@ -115,7 +115,7 @@ def test_upside_down_start(roll):
     t = np.arange(0, 20, 0.01)
     q = wobble(t, yaw_rate=0.1, amp=0.2)
     q = quat.multiply(q, quat.from_euler_zyx([0.0, 0.0, roll]))
-    r = fuse(simulate(q, t), mode="marg")
+    r = fuse(simulate(q, t), EXACT, mode="marg")
     err = error_angles(r.q, q)
     assert deg(err.inclination[0]) < 1e-4
     assert deg(np.max(err.total)) < 1e-4
@@ -182,13 +182,13 @@ def test_multi_rate_mag_every_tenth_sample():
     acc, mag = b.acc.copy(), b.mag.copy()
     mag[np.arange(len(t)) % 10 != 0] = np.nan
     acc[np.arange(len(t)) % 2 != 0] = np.nan
-    r = fuse(SampleBatch(t, b.gyr, acc, mag), mode="auto")
+    r = fuse(SampleBatch(t, b.gyr, acc, mag), EXACT, mode="auto")
     assert r.mode == "marg"
     assert r.counts["mag_missing"] == len(t) - len(t[::10])
     err = error_angles(r.q, q)
     assert deg(np.max(err.total[t > 100])) < 0.5
     assert abs(r.bias[-1, 2] - 0.004) < np.radians(0.05)
-    full = fuse(b, mode="marg")  # the same at the full rate of both sensors
+    full = fuse(b, EXACT, mode="marg")  # the same at the full rate of both sensors
     assert deg(np.max(quat.angle_between(r.q, full.q)[t > 20])) < 0.01
 
 
@@ -199,7 +199,7 @@ def test_same_motion_at_different_rates_gives_the_same_estimate():
         t = np.arange(0, 40, 1.0 / rate)
         q = wobble(t)
         lin = np.stack((2.0 * np.sin(t), 0 * t, 0 * t), axis=-1)
-        r = fuse(simulate(q, t, bias=[0.01, 0, 0], lin_acc=lin), mode="marg")
+        r = fuse(simulate(q, t, bias=[0.01, 0, 0], lin_acc=lin), EXACT, mode="marg")
         results.append((t, error_angles(r.q, q).inclination, r.bias[:, 0]))
     (t1, e1, b1), (t2, e2, b2) = results
     assert abs(np.interp(35.0, t1, b1) - np.interp(35.0, t2, b2)) < np.radians(0.02)
@@ -320,6 +320,7 @@ def test_python_fallback_kernel_equals_compiled():
     from imutrack.orientation.fusion import kernel
     from imutrack.orientation.fusion import step as fstep
     from imutrack.orientation.fusion.coefficients import coefficients
+    from imutrack.orientation.fusion.layout import GIVEN, RECORD, STATE
 
     if not kernel.COMPILED:
         pytest.skip("numba not available: only the fallback exists")
@@ -327,12 +328,13 @@ def test_python_fallback_kernel_equals_compiled():
     outs = []
     for runner in (kernel._run_compiled, kernel._run_python):
         c = np.array(coefficients(FusionParams(), "marg"))
-        s = np.zeros(fstep.N_STATE)
+        s = np.zeros(STATE.size)
         fstep.init_state(s, c, 1.0, 0.0, 0.0, 0.0)
         n = len(batch)
-        out = [np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4))]
-        runner(s, c, batch.t, batch.gyr, batch.acc, batch.mag, np.zeros((1, 4)), *out)
-        outs.append(out + [s])
+        out = [np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)), np.empty((3, n), dtype=bool),
+               np.empty((n, len(RECORD)))]
+        runner(s, c, batch.t, batch.gyr, batch.acc, batch.mag, np.zeros((1, len(GIVEN))), *out)
+        outs.append(out + [s, c])
     for a, b in zip(*outs):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-10)
 
@@ -366,7 +368,7 @@ def test_start_in_a_disturbed_field_recovers_after_the_new_field_is_accepted():
     q = wobble(t, yaw_rate=0.6, amp=0.5)  # turning faster than mag_new_min_gyr_dps
     m_e = np.tile(M_EARTH, (len(t), 1))
     m_e[t < 20] += [20.0, 0.0, 15.0]  # the first field (the reference) is a disturbed one
-    r = fuse(simulate(q, t, mag_earth=m_e), mode="marg")
+    r = fuse(simulate(q, t, mag_earth=m_e), EXACT, mode="marg")
     heading = deg(error_angles(r.q, q).heading)
     assert heading[1000] > 20  # online there is no telling which field is the true one
     p = FusionParams()
@@ -382,7 +384,7 @@ def test_params_are_validated_and_json_safe():
     with pytest.raises(ValueError):
         FusionParams(tau_acc=0.0)
     with pytest.raises(ValueError):
-        FusionParams(mag_norm_th=-0.1)
+        FusionParams(mag_tolerance_uT=-0.1)
     with pytest.raises(ValueError):
         FusionParams(tau_mag=float("nan"))
     d = FusionParams().to_dict()

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import quaternion as quat
-from . import step as _step
 from .kernel import run_online
+from .step import counts
 from .modes import FRAMES, mode_flags, resolved_mode
 from .offline import run_offline
 from .params import FusionParams
@@ -68,6 +68,6 @@ def fuse(batch, params: FusionParams | None = None, mode: str = "auto", offline:
     if offline:
         q, bias, sigma, flags, s = run_offline(t, gyr, acc, mag, params, mode, q0)
     else:
-        q, bias, sigma, flags, s = run_online(t, gyr, acc, mag, params, mode, q0)
-    return FusionResult(q, bias, sigma, flags[:, 0] > 0, flags[:, 1] > 0, flags[:, 2] > 0,
-                        mode, FRAMES[mode], _step.counts(s))
+        q, bias, sigma, flags, _, s = run_online(t, gyr, acc, mag, params, mode, q0)
+    return FusionResult(q, bias, sigma, flags[0], flags[1], flags[2],
+                        mode, FRAMES[mode], counts(s))

@@ -1,25 +1,30 @@
-"""Derived coefficients: FusionParams (documented units) -> the flat ``c`` sequence of step.py.
+"""Coefficients: FusionParams (documented units) -> the flat ``c`` vector (layout.COEF).
 
-The first block of ``c`` holds the parameters in internal units (rad, rad/s); the block
-that depends on the sample interval (filter coefficients, Kalman noises) starts at zero
-and is filled by ``step.refresh`` at the first step and whenever the interval changes.
-Coefficients are never part of the saved state: they are rebuilt from the parameters and
-the interval recorded in the state.
+The first part of ``c`` holds the parameters in internal units (rad, rad/s); the part that
+depends on the correction interval T (filter coefficients, Kalman noises, gains) is filled
+by ``refresh`` at the first correction and whenever T changes. Coefficients are never part
+of the saved state: they are rebuilt from the parameters and the interval recorded in the
+state (``coef_dt``).
 """
 
 from __future__ import annotations
 
 import math
 
-from . import step as _step
+from .._jit import jitable
+from .layout import COEF, C
+from .lowpass import butterworth_design, first_order_gain
 from .modes import mode_flags
 from .params import FusionParams
 
-__all__ = ["coefficients"]
+__all__ = ["coefficients", "refresh", "DT_TOLERANCE"]
+
+#: Relative change of the correction interval after which the coefficients are recomputed.
+DT_TOLERANCE = 0.01
 
 
 def coefficients(params: FusionParams, mode: str) -> list[float]:
-    """The ``c`` list for step.py (length step.N_COEF), interval-dependent part zero."""
+    """The ``c`` list (length len(COEF)); its T-dependent part is zero until ``refresh``."""
     use_acc, use_mag = mode_flags(mode)
     rad = math.radians
     values = {
@@ -31,15 +36,18 @@ def coefficients(params: FusionParams, mode: str) -> list[float]:
         "gravity": params.gravity,
         "acc_hold_time": params.acc_hold_time,
         "tau_mag": params.tau_mag,
-        "mag_soft_max": rad(params.mag_soft_max_deg),
         "mag_min_norm": params.mag_min_norm,
-        "mag_current_tau": params.mag_current_tau,
-        "mag_ref_tau": params.mag_ref_tau,
-        "mag_norm_th": params.mag_norm_th,
-        "mag_dip_th": rad(params.mag_dip_th_deg),
+        "mag_delay": params.mag_delay,
+        "field_sigma": params.mag_field_sigma_uT,
+        "field_tolerance": params.mag_tolerance_uT,
+        "field_tau": params.mag_field_tau,
+        "offset_sigma_init": params.mag_offset_sigma_uT,
+        "offset_sigma_jump": params.mag_offset_jump_uT,
+        "offset_walk": params.mag_offset_walk,
+        "mag_jump_time": params.mag_jump_time,
+        "mag_confirm_angle": rad(params.mag_confirm_angle_deg),
         "mag_min_undisturbed_time": params.mag_min_undisturbed_time,
-        "mag_max_rejection_time": params.mag_max_rejection_time,
-        "mag_rejection_factor": params.mag_rejection_factor,
+        "mag_ref_tau": params.mag_ref_tau,
         "mag_new_time": params.mag_new_time,
         "mag_new_first_time": params.mag_new_first_time,
         "mag_new_min_gyr": rad(params.mag_new_min_gyr_dps),
@@ -48,13 +56,32 @@ def coefficients(params: FusionParams, mode: str) -> list[float]:
         "bias_sigma_drift": rad(params.bias_sigma_drift_dps),
         "bias_sigma_motion": rad(params.bias_sigma_motion_dps),
         "bias_sigma_rest": rad(params.bias_sigma_rest_dps),
-        "bias_sigma_mag": rad(params.bias_sigma_mag_dps),
         "bias_clip": rad(params.bias_clip_dps),
         "bias_motion": float(params.bias_motion),
+        "gyro_scale_sigma": params.gyro_scale_sigma,
         "rest_tau": params.rest_tau,
         "rest_min_time": params.rest_min_time,
         "rest_th_gyr": rad(params.rest_th_gyr_dps),
         "rest_th_acc": params.rest_th_acc,
         "max_dt": params.max_dt,
+        "correction_interval": params.correction_interval,
     }
-    return [float(values.get(name, 0.0)) for name in _step.COEF_FIELDS]
+    c = [0.0] * len(COEF)
+    for name, value in values.items():
+        c[getattr(C, name)] = float(value)
+    return c
+
+
+@jitable
+def refresh(c, dt):
+    """Recompute the T-dependent coefficients of c for the correction interval dt = T (s)."""
+    c[C.dt] = dt
+    butterworth_design(c, C.acc_bw, c[C.tau_acc], dt)
+    butterworth_design(c, C.rest_bw, c[C.rest_tau], dt)
+    c[C.k_rate] = first_order_gain(c[C.tau_acc], dt)
+    c[C.k_field] = first_order_gain(c[C.field_tau], dt)
+    c[C.k_ref] = first_order_gain(c[C.mag_ref_tau], dt)
+    c[C.bias_q] = c[C.bias_sigma_drift] * c[C.bias_sigma_drift] / c[C.bias_forgetting_time] * dt
+    c[C.bias_r_motion] = c[C.bias_sigma_motion] * c[C.bias_sigma_motion] * c[C.tau_acc] / dt
+    c[C.bias_r_rest] = c[C.bias_sigma_rest] * c[C.bias_sigma_rest] * c[C.rest_tau] / dt
+    c[C.heading_q] = dt / (c[C.tau_mag] * c[C.tau_mag])

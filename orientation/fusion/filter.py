@@ -8,13 +8,40 @@ from __future__ import annotations
 
 import math
 
+from typing import TypedDict
+
 from . import step as _step
 from .coefficients import coefficients
+from .layout import STATE, S
 from .modes import FRAMES, mode_flags, resolved_mode
 from .params import FusionParams
+from .scalar import qmul
 from .state import FusionState
 
-__all__ = ["FusionFilter"]
+__all__ = ["FusionFilter", "Diagnostics"]
+
+
+class Diagnostics(TypedDict):
+    """What ``FusionFilter.diagnostics()`` reports about the latest sample.
+
+    mode: the effective mode; bias, bias_sigma: gyro bias estimate and its standard
+    deviation per axis, rad/s, sensor frame; rest: at rest; mag_disturbed: the field is not
+    trusted for the heading; mag_offset, mag_offset_sigma: the hard-iron offset estimate
+    and its standard deviation per axis, uT, sensor frame; heading_weight: the last
+    reading's trust (0..1); acc_rejected: this sample's accelerometer reading was rejected;
+    counts: processed samples and skipped or distrusted corrections (layout.COUNTERS).
+    """
+
+    mode: str
+    bias: tuple[float, float, float]
+    bias_sigma: tuple[float, float, float]
+    rest: bool
+    mag_disturbed: bool
+    mag_offset: tuple[float, float, float]
+    mag_offset_sigma: tuple[float, float, float]
+    heading_weight: float
+    acc_rejected: bool
+    counts: dict[str, int]
 
 _NAN = float("nan")
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
@@ -51,7 +78,7 @@ class FusionFilter:
     def reset(self) -> None:
         """Start again from q0 with the initial bias uncertainty; clears the tare offset."""
         self._c = coefficients(self.params, self._requested)
-        self._s = [0.0] * _step.N_STATE
+        self._s = [0.0] * STATE.size
         _step.init_state(self._s, self._c, *self._q0)
         self._tare = _IDENTITY
 
@@ -107,13 +134,13 @@ class FusionFilter:
     def q(self) -> tuple[float, float, float, float]:
         """Orientation (w, x, y, z), sensor-to-earth (ENU in marg mode), after the tare offset."""
         w, x, y, z = _step.output(self._s)
-        return _step.qmul(*self._tare, w, x, y, z)
+        return qmul(*self._tare, w, x, y, z)
 
     @property
     def mode(self) -> str:
         """Effective mode ("auto" resolved from the sensors seen so far)."""
         s = self._s
-        return resolved_mode(self._requested, s[_step.SEEN_ACC] > 0.0, s[_step.SEEN_MAG] > 0.0)
+        return resolved_mode(self._requested, s[S.seen_acc] > 0.0, s[S.seen_mag] > 0.0)
 
     @property
     def reference_frame(self) -> str:
@@ -130,17 +157,18 @@ class FusionFilter:
         """What the output orientation is relative to, and what in it is absolute."""
         return FRAMES[self.mode]
 
-    def diagnostics(self) -> dict:
-        """bias (rad/s, sensor frame), bias_sigma (rad/s, per axis), rest, mag_disturbed,
-        acc_rejected (this sample), counts of processed samples and skipped corrections."""
+    def diagnostics(self) -> Diagnostics:
+        """The filter's view of the latest sample (see Diagnostics)."""
         s = self._s
-        b, p = _step.B, _step.P
-        return {
-            "mode": self.mode,
-            "bias": (s[b], s[b + 1], s[b + 2]),
-            "bias_sigma": tuple(math.sqrt(max(s[p + k], 0.0)) for k in (0, 3, 5)),
-            "rest": s[_step.REST] > 0.0,
-            "mag_disturbed": s[_step.MAG_DIST] > 0.0,
-            "acc_rejected": s[_step.ACC_REJ] > 0.0,
-            "counts": _step.counts(s),
-        }
+        return Diagnostics(
+            mode=self.mode,
+            bias=(s[S.b], s[S.b + 1], s[S.b + 2]),
+            bias_sigma=(s[S.sigma], s[S.sigma + 1], s[S.sigma + 2]),
+            rest=s[S.rest] > 0.0,
+            mag_disturbed=s[S.mag_disturbed] > 0.0,
+            mag_offset=(s[S.offset], s[S.offset + 1], s[S.offset + 2]),
+            mag_offset_sigma=tuple(math.sqrt(max(s[S.offset_p + k], 0.0)) for k in (0, 3, 5)),
+            heading_weight=s[S.heading_weight],
+            acc_rejected=s[S.acc_rejected] > 0.0,
+            counts=_step.counts(s),
+        )

@@ -7,6 +7,7 @@ import numpy as np
 from .. import _jit
 from . import step as _step
 from .coefficients import coefficients
+from .layout import GIVEN, RECORD, STATE, C
 
 __all__ = ["run_batch", "run_online", "COMPILED"]
 
@@ -14,61 +15,82 @@ _run_compiled = _jit.njit(_step.run)
 COMPILED = _run_compiled is not None
 
 
-def _run_python(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out):
-    """Fallback: the same step() on lists of floats, row by row."""
+def _run_python(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out, record):
+    """Fallback: step.run itself on plain Python floats (lists; much faster than numpy
+    scalars), the arrays seen through _Rows; the outputs copied back."""
     s_list = s.tolist()
     c_list = c.tolist()
-    t_list = t.tolist()
-    external = c_list[_step.C_BIAS_EXTERNAL] > 0.0
-    for k, (g, a, m) in enumerate(zip(gyr.tolist(), acc.tolist(), mag.tolist())):
-        dt = t_list[k] - t_list[k - 1] if k > 0 else 0.0
-        if external:
-            s_list[_step.B:_step.B + 3] = given[k, :3].tolist()
-            c_list[_step.C_TAU_MAG] = float(given[k, 3])
-        _step.step(s_list, c_list, g[0], g[1], g[2], a[0], a[1], a[2], m[0], m[1], m[2], dt)
-        q_out[k] = _step.output(s_list)
-        bias_out[k] = s_list[_step.B:_step.B + 3]
-        sigma_out[k] = [s_list[_step.P], s_list[_step.P + 3], s_list[_step.P + 5]]
-        flags_out[k] = (s_list[_step.REST], s_list[_step.MAG_DIST], s_list[_step.ACC_REJ],
-                        s_list[_step.HEADING_AGE])
-    np.sqrt(np.maximum(sigma_out, 0.0), out=sigma_out)
+    arrays = (gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out, record)
+    rows = [_Rows(a) for a in arrays]
+    _step.run(s_list, c_list, _Rows(t[:, None]).column(0), *rows)
+    for a, r in zip(arrays[4:], rows[4:]):
+        if len(a):
+            a[:] = r.rows
     s[:] = s_list
+    c[:] = c_list
 
 
-def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, given=None):
+class _Rows:
+    """A 2-D array as a list of lists with numpy-style [k, j] indexing and ``shape``."""
+
+    def __init__(self, array):
+        self.shape = array.shape
+        self.rows = array.tolist()
+
+    def __getitem__(self, index):
+        k, j = index
+        return self.rows[k][j]
+
+    def __setitem__(self, index, value):
+        k, j = index
+        self.rows[k][j] = value
+
+    def column(self, j):
+        return _Column([row[j] for row in self.rows])
+
+
+class _Column(list):
+    """A 1-D list with ``shape`` (what run reads of t)."""
+
+    @property
+    def shape(self):
+        return (len(self),)
+
+
+def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, given=None, record: bool = False):
     """Run rows of (t (N,), gyr, acc, mag (N, 3), NaN = missing) from state s (updated in
-    place) with coefficients c; given (N, 4) = (bias rad/s, tau_mag s) per row is used when
-    c sets bias_external.
-    Returns q (N, 4), bias (N, 3), bias_sigma (N, 3), flags (N, 4) (see step.run)."""
+    place) with coefficients c; given (N, len(GIVEN)): per row the bias and q_a, used where c sets given_bias / given_inclination. Returns q (N, 4), bias (N, 3), bias_sigma (N, 3),
+    flags (3, N) bool (see step.run) and the record (N, len(RECORD)) (empty unless record)."""
     n = len(t)
     if given is None:
-        if c[_step.C_BIAS_EXTERNAL] > 0.0:
-            raise ValueError("bias_external needs the given (N, 4) rows")
-        given = np.zeros((1, 4))
+        if c[C.given_bias] > 0.0 or c[C.given_inclination] > 0.0:
+            raise ValueError("given_bias / given_inclination need the given rows (layout.GIVEN)")
+        given = np.zeros((1, len(GIVEN)))
     q = np.empty((n, 4))
     bias = np.empty((n, 3))
     sigma = np.empty((n, 3))
-    flags = np.empty((n, 4))
-    runner = _run_compiled if COMPILED else _run_python
-    runner(s, c, t, gyr, acc, mag, given, q, bias, sigma, flags)
-    return q, bias, sigma, flags
+    flags = np.empty((3, n), dtype=np.bool_)
+    rec = np.empty((n if record else 0, len(RECORD)))
+    if COMPILED:
+        _run_compiled(s, c, t, gyr, acc, mag, given, q, bias, sigma, flags, rec)
+    else:
+        _run_python(s, c, t, gyr, acc, mag, given, q, bias, sigma, flags, rec)
+    return q, bias, sigma, flags, rec
 
 
-def run_online(t, gyr, acc, mag, params, mode: str, q0=None, given=None,
-               field=None):
+def run_online(t, gyr, acc, mag, params, mode: str, q0=None, given=None, given_inclination=False,
+               record=False):
     """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
 
-    given (N, 4): per row, the gyro bias (rad/s) to use instead of estimating it, and the
-    heading time constant tau_mag (s); field: (norm uT, dip rad) of the undisturbed field,
-    known from the start (both for the offline passes).
-    Returns (q, bias, bias_sigma, flags, final state array)."""
+    given (N, len(GIVEN)): per row the gyro bias (rad/s) to use instead of estimating it and, with given_inclination, q_a (for the smoother's passes).
+    Returns (q, bias, bias_sigma, flags, record, final state array)."""
     c = np.array(coefficients(params, mode))
     if given is not None:
-        c[_step.C_BIAS_EXTERNAL] = 1.0
-    s = np.zeros(_step.N_STATE)
+        c[C.given_bias] = 1.0
+        c[C.given_inclination] = 1.0 if given_inclination else 0.0
+    s = np.zeros(STATE.size)
     w, x, y, z = (1.0, 0.0, 0.0, 0.0) if q0 is None else (float(v) for v in q0)
     _step.init_state(s, c, w, x, y, z)
-    if field is not None:
-        _step.set_reference_field(s, *field)
-    q, bias, sigma, flags = run_batch(s, c, t, gyr, acc, mag, given)
-    return q, bias, sigma, flags, s
+    q, bias, sigma, flags, rec = run_batch(s, c, t, gyr, acc, mag, given, record)
+    return q, bias, sigma, flags, rec, s
+

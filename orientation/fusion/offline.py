@@ -1,113 +1,217 @@
-"""Offline (acausal) fusion of a whole log: forward-backward passes and their fusion.
+"""Offline (acausal) fusion: the fixed-interval smoother of the online filter's own model.
 
-1. Bias smoothing. A forward pass and a backward pass (time reversed: t -> -t, gyro
-   negated and shifted by one row, so the reversed bias is -b) each estimate the bias and
-   its standard deviation; per sample and axis the two are fused by inverse variance,
-       b_s = (b_f / s_f^2 + b_b / s_b^2) / (1 / s_f^2 + 1 / s_b^2),  1/s_s^2 = 1/s_f^2 + 1/s_b^2,
-   the fixed-interval smoothing of a random-walk state from its two filtered estimates.
-2. Final passes. Forward and backward passes are repeated with the smoothed bias given
-   (not re-estimated). Knowing the bias, the gyro can carry the heading longer: the
-   heading time constant is offline_heading_budget / max(s_s) (the heading a one-sigma
-   bias error turns in one time constant), within [tau_mag, tau_mag_offline]. Both passes
-   know the undisturbed field from the start (norm and dip: medians over the whole log),
-   so a log that starts in a disturbed field does not take it for the reference.
-3. Merge. Each pass lags in its own direction of time, so the two err in opposite
-   directions and their mean cancels the lag. With the earth-frame difference
-   e = q_b q_f* and its rotation vector r = 2 log e split into the vertical part r_z
-   (heading) and the horizontal part r_h (inclination), applied through the exponential:
-       q = exp((r_h / 2 + w_z r_z) / 2) q_f,        w_z = v_f / (v_f + v_b),
-   v = 1 + (heading_age / offline_heading_time)^2 the relative heading variance of a pass
-   that has gone heading_age seconds without a magnetometer correction: the heading leans
-   on the pass that saw the field most recently.
-In imu mode the backward pass starts from the forward pass's last orientation and the
-heading is the forward pass's (it is relative to the start); gyro mode returns the
-forward pass with the smoothed bias.
+Each part of the online filter is a filter of a simple model, and its smoother uses the
+future through that model, in the order in which the parts depend on each other:
+
+1. Bias. The bias filter (bias.py) is a Kalman filter of a random walk. A forward pass
+   records its estimate b_f, covariance P_f and, at every correction, the prior P_p; the
+   Rauch-Tung-Striebel recursion runs backwards over the corrections,
+       G = P_f[k] P_p[k+1]^-1,   b_s[k] = b_f[k] + G (b_s[k+1] - b_f[k]),
+       P_s[k] = P_f[k] + G (P_s[k+1] - P_p[k+1]) G'.
+2. Inclination. With the smoothed bias given, a second pass integrates the gyro into I and
+   records the accelerometer's block means a_I. The online filter low-passes them
+   (2nd-order Butterworth, tau_acc); the smoother applies the same filter forwards and then
+   backwards (zero phase: no lag, the same roll-off twice), and q_a is the rotation that takes
+   the smoothed gravity direction onto e_z (relative to the pass's first alignment).
+3. Heading. A third pass, with the smoothed bias and inclination given, runs the field
+   model (magnetic.py) and the heading filter (heading.py, a scalar Kalman filter of a
+   random walk with the field model's weights) and records delta, its variance after each
+   sample and its prior at each correction; the scalar RTS recursion runs backwards:
+       G = v_f[k] / v_p[k+1],    delta_s[k] = delta_f[k] + G wrap(delta_s[k+1] - delta_f[k]).
+   A stretch of distrusted readings (a magnetic disturbance) is bridged from both sides by
+   the gyro, weighted by how far each side is; the heading before the first reading is the
+   smoothed one after it.
+
+The output is z(delta_s) q_a,s q_g (q_g of the smoothed bias). In imu mode there is no
+heading (it stays relative to the start, as online); gyro mode has nothing to smooth and
+returns the online pass.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .. import _jit
 from .. import quaternion as quat
 from .kernel import run_online
+from .layout import GIVEN, G, R
+from .lowpass import butterworth, butterworth_design, butterworth_settle
+from .scalar import wrap
 
-__all__ = ["run_offline", "smoothed_bias", "heading_time_constant", "reference_field", "combine"]
-
-
-def _reverse(t, gyr, acc, mag):
-    """The log in reversed time. Gyro row k holds the rate over (t[k-1], t[k]], so reversed
-    row j (time -t[N-1-j]) must carry -gyr[N-j], the rate over the interval it closes."""
-    gyr_r = -np.concatenate((gyr[-1:], gyr[:0:-1]))
-    return (-t[::-1].copy(), gyr_r, acc[::-1].copy(), mag[::-1].copy())
+__all__ = ["run_offline", "rts_bias", "rts_heading", "zero_phase", "smoothed_inclination"]
 
 
-def reference_field(q, mag, min_norm):
-    """(norm uT, dip rad) of the undisturbed field: medians over the log of the readings'
-    norm and dip (angle below the horizon, with the orientations q (N, 4)), robust while
-    disturbances last less than half of it. None without usable readings."""
-    norm = np.linalg.norm(mag, axis=1)
-    keep = np.isfinite(norm) & (norm >= min_norm)
-    if not np.any(keep):
+@_jit.jitable
+def _rts_bias(b, p, p_prior, corrected, b_s, p_s):
+    """RTS over the rows (see the module doc); b, b_s (N, 3), p, p_prior, p_s (N, 6) upper
+    triangles (xx, xy, xz, yy, yz, zz)."""
+    n = b.shape[0]
+    for j in range(3):
+        b_s[n - 1, j] = b[n - 1, j]
+    for j in range(6):
+        p_s[n - 1, j] = p[n - 1, j]
+    for k in range(n - 2, -1, -1):
+        if corrected[k + 1] == 0.0:  # no prediction or update between k and k+1: G = I
+            for j in range(3):
+                b_s[k, j] = b_s[k + 1, j] - b[k + 1, j] + b[k, j]
+            for j in range(6):
+                p_s[k, j] = p_s[k + 1, j] - p[k + 1, j] + p[k, j]
+            continue
+        # A = P_p[k+1] (symmetric), its inverse by cofactors
+        a00, a01, a02 = p_prior[k + 1, 0], p_prior[k + 1, 1], p_prior[k + 1, 2]
+        a11, a12, a22 = p_prior[k + 1, 3], p_prior[k + 1, 4], p_prior[k + 1, 5]
+        m00 = a11 * a22 - a12 * a12
+        m01 = a02 * a12 - a01 * a22
+        m02 = a01 * a12 - a02 * a11
+        m11 = a00 * a22 - a02 * a02
+        m12 = a01 * a02 - a00 * a12
+        m22 = a00 * a11 - a01 * a01
+        det = a00 * m00 + a01 * m01 + a02 * m02
+        if not det > 0.0:
+            for j in range(3):
+                b_s[k, j] = b[k, j]
+            for j in range(6):
+                p_s[k, j] = p[k, j]
+            continue
+        inv = (m00 / det, m01 / det, m02 / det, m11 / det, m12 / det, m22 / det)
+        f = (p[k, 0], p[k, 1], p[k, 2], p[k, 3], p[k, 4], p[k, 5])
+        # G = F A^-1 (F = P_f[k], both symmetric; G is not)
+        g = np.empty((3, 3))
+        fm = ((f[0], f[1], f[2]), (f[1], f[3], f[4]), (f[2], f[4], f[5]))
+        im = ((inv[0], inv[1], inv[2]), (inv[1], inv[3], inv[4]), (inv[2], inv[4], inv[5]))
+        for r in range(3):
+            for col in range(3):
+                g[r, col] = fm[r][0] * im[0][col] + fm[r][1] * im[1][col] + fm[r][2] * im[2][col]
+        d = (b_s[k + 1, 0] - b[k, 0], b_s[k + 1, 1] - b[k, 1], b_s[k + 1, 2] - b[k, 2])
+        for r in range(3):
+            b_s[k, r] = b[k, r] + g[r, 0] * d[0] + g[r, 1] * d[1] + g[r, 2] * d[2]
+        e = p_s[k + 1] - p_prior[k + 1]
+        em = ((e[0], e[1], e[2]), (e[1], e[3], e[4]), (e[2], e[4], e[5]))
+        # P_s = F + G E G'
+        idx = 0
+        for r in range(3):
+            for col in range(r, 3):
+                acc = 0.0
+                for i in range(3):
+                    ge = g[r, 0] * em[0][i] + g[r, 1] * em[1][i] + g[r, 2] * em[2][i]
+                    acc += ge * g[col, i]
+                p_s[k, idx] = fm[r][col] + acc
+                idx += 1
+
+
+@_jit.jitable
+def _rts_heading(delta, v, v_prior, stepped, delta_s):
+    """Scalar RTS over the rows (see the module doc); stepped[k]: the heading was predicted,
+    updated or started at row k (else it is unchanged from row k-1)."""
+    n = delta.shape[0]
+    delta_s[n - 1] = delta[n - 1]
+    for k in range(n - 2, -1, -1):
+        if stepped[k + 1] == 0.0:
+            delta_s[k] = wrap(delta_s[k + 1] - delta[k + 1] + delta[k])
+            continue
+        g = v[k] / v_prior[k + 1] if v_prior[k + 1] > 0.0 else 0.0
+        delta_s[k] = wrap(delta[k] + g * wrap(delta_s[k + 1] - delta[k]))
+
+
+@_jit.jitable
+def _zero_phase(x, c, tau, dt, y):
+    """The 2nd-order Butterworth low-pass (tau, inputs dt apart) of x (M, 3), forwards and
+    then backwards, into y (M, 3). Forwards it starts settled on the mean of the first
+    tau seconds, backwards on the last forward output."""
+    m = x.shape[0]
+    butterworth_design(c, 0, tau, dt)
+    st = np.zeros(4)
+    head = max(1, min(m, int(math.ceil(tau / dt))))
+    for j in range(3):
+        mean = 0.0
+        for k in range(head):
+            mean += x[k, j]
+        butterworth_settle(st, 0, mean / head)
+        for k in range(m):
+            y[k, j] = butterworth(st, 0, c, 0, x[k, j])
+        butterworth_settle(st, 0, y[m - 1, j])
+        for k in range(m - 1, -1, -1):
+            y[k, j] = butterworth(st, 0, c, 0, y[k, j])
+
+
+_rts_bias_compiled = _jit.njit(_rts_bias)
+_rts_heading_compiled = _jit.njit(_rts_heading)
+_zero_phase_compiled = _jit.njit(_zero_phase)
+
+
+def rts_bias(b, p, p_prior, corrected):
+    """Smoothed bias (N, 3) and covariance (N, 6) from a recorded forward pass."""
+    b_s = np.empty_like(b)
+    p_s = np.empty_like(p)
+    if len(b):
+        (_rts_bias_compiled or _rts_bias)(np.ascontiguousarray(b), np.ascontiguousarray(p),
+                                          np.ascontiguousarray(p_prior), np.ascontiguousarray(corrected), b_s, p_s)
+    return b_s, p_s
+
+
+def rts_heading(delta, v, v_prior, stepped):
+    """Smoothed heading (N,) rad from a recorded forward pass (see _rts_heading)."""
+    out = np.empty_like(delta)
+    if len(delta):
+        (_rts_heading_compiled or _rts_heading)(np.ascontiguousarray(delta), np.ascontiguousarray(v),
+                                                np.ascontiguousarray(v_prior), np.ascontiguousarray(stepped), out)
+    return out
+
+
+def zero_phase(x, tau, dt):
+    """x (M, 3) low-passed forwards and backwards (Butterworth, tau s, inputs dt s apart)."""
+    y = np.empty_like(x)
+    if len(x):
+        (_zero_phase_compiled or _zero_phase)(np.ascontiguousarray(x), np.zeros(5), float(tau), float(dt), y)
+    return y
+
+
+def smoothed_inclination(rec, t, tau_acc):
+    """q_a (N, 4) per sample from a recorded pass over times t (N,): the rotation taking the
+    zero-phase low-passed gravity in I onto e_z, as exp(r / 2) q_a0 (q_a0 the pass's q_a at
+    its first accelerometer correction, so r stays small); held from one correction to the
+    next (before the first: the first). None without accelerometer corrections."""
+    rows = np.flatnonzero(rec[:, R.acc_used] > 0.0)
+    if len(rows) == 0:
         return None
-    m_e = quat.rotate(q[keep], mag[keep])
-    dip = np.arctan2(-m_e[:, 2], np.hypot(m_e[:, 0], m_e[:, 1]))
-    return float(np.median(norm[keep])), float(np.median(dip))
-
-
-def _backward(t, gyr, acc, mag, params, mode, q0=None, given=None, field=None):
-    """A causal pass over the reversed log; outputs flipped back to forward order."""
-    rev = None
-    if given is not None:
-        rev = given[::-1].copy()
-        rev[:, :3] *= -1.0
-    q, b, sigma, flags, s = run_online(*_reverse(t, gyr, acc, mag), params, mode, q0, rev, field)
-    return q[::-1], -b[::-1], sigma[::-1], flags[::-1], s
-
-
-def smoothed_bias(b_f, s_f, b_b, s_b) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse-variance fusion of two bias estimates (N, 3) with deviations (N, 3):
-    (smoothed bias, its deviation)."""
-    w_f = 1.0 / np.maximum(s_f, 1e-12) ** 2
-    w_b = 1.0 / np.maximum(s_b, 1e-12) ** 2
-    return (w_f * b_f + w_b * b_b) / (w_f + w_b), 1.0 / np.sqrt(w_f + w_b)
-
-
-def heading_time_constant(sigma, params) -> np.ndarray:
-    """Per-sample heading time constant (s) of the final passes, from the smoothed bias
-    deviation sigma (N, 3) rad/s: tau = offline_heading_budget / max(sigma), so that a
-    one-sigma bias error turns the heading by at most the budget, within
-    [tau_mag, tau_mag_offline]."""
-    budget = np.radians(params.offline_heading_budget_deg)
-    tau = budget / np.maximum(np.max(sigma, axis=1), 1e-12)
-    return np.clip(tau, params.tau_mag, max(params.tau_mag, params.tau_mag_offline))
-
-
-def combine(q_f, q_b, w_heading) -> np.ndarray:
-    """exp((r_h / 2 + w_heading r_z) / 2) q_f with r = 2 log(q_b q_f*) (see module doc)."""
-    r = quat.to_rotvec(quat.multiply(q_b, quat.conjugate(q_f)))
-    step = np.empty_like(r)
-    step[:, :2] = 0.5 * r[:, :2]
-    step[:, 2] = w_heading * r[:, 2]
-    return quat.multiply(quat.from_rotvec(step), q_f)
+    interval = float(np.median(np.diff(t[rows]))) if len(rows) > 1 else 1.0
+    g = zero_phase(rec[rows][:, R.acc_i:R.acc_i + 3], tau_acc, interval)
+    q_a0 = rec[rows[0], R.qa:R.qa + 4]
+    n6 = quat.rotate(q_a0, g)
+    n6 /= np.linalg.norm(n6, axis=1, keepdims=True)
+    h = np.hypot(n6[:, 0], n6[:, 1])
+    k = np.arctan2(h, n6[:, 2]) / np.maximum(h, 1e-300)
+    r = np.stack((k * n6[:, 1], -k * n6[:, 0], np.zeros(len(n6))), axis=1)
+    q_a = quat.multiply(quat.from_rotvec(r), q_a0)
+    index = np.clip(np.searchsorted(rows, np.arange(len(rec)), side="right") - 1, 0, None)
+    return q_a[index]
 
 
 def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     """Acausal estimate over arrays; returns (q, bias, bias_sigma, flags, final state)."""
-    q_1, b_f, s_f, _, _ = run_online(t, gyr, acc, mag, params, mode, q0)
-    _, b_b, s_b, _, _ = _backward(t, gyr, acc, mag, params, mode)
-    bias, sigma = smoothed_bias(b_f, s_f, b_b, s_b)
-    given = np.column_stack((bias, heading_time_constant(sigma, params)))
-    field = reference_field(q_1, mag, params.mag_min_norm) if mode == "marg" else None
-    q_f, _, _, flags_f, state = run_online(t, gyr, acc, mag, params, mode, q0, given, field)
-    if mode == "gyro" or len(t) == 0:
-        return q_f, bias, sigma, flags_f, state
-    q_b, _, _, flags_b, _ = _backward(t, gyr, acc, mag, params, mode, q_f[-1], given, field)
-    if mode == "imu":
-        w_heading = np.zeros(len(t))
-    else:
-        v_f = 1.0 + (flags_f[:, 3] / params.offline_heading_time) ** 2
-        v_b = 1.0 + (flags_b[:, 3] / params.offline_heading_time) ** 2
-        w_heading = v_f / (v_f + v_b)
-    flags = flags_f.copy()
-    flags[:, 1] = np.minimum(flags_f[:, 1], flags_b[:, 1])  # disturbed as seen from both sides
-    return combine(q_f, q_b, w_heading), bias, sigma, flags, state
+    q_1, b_f, sigma_1, flags_1, rec_1, s_1 = run_online(t, gyr, acc, mag, params, mode, q0, record=True)
+    if mode == "gyro" or len(t) < 2:
+        return q_1, b_f, sigma_1, flags_1, s_1
+    bias, p_s = rts_bias(b_f, rec_1[:, R.p:R.p + 6], rec_1[:, R.p_prior:R.p_prior + 6], rec_1[:, R.corrected])
+    sigma = np.sqrt(np.maximum(p_s[:, [0, 3, 5]], 0.0))
+    given = np.zeros((len(t), len(GIVEN)))
+    given[:, G.b:G.b + 3] = bias
+    q_2, _, _, flags_2, rec_2, s_2 = run_online(t, gyr, acc, mag, params, mode, q0, given=given, record=True)
+    q_a = smoothed_inclination(rec_2, t, params.tau_acc)
+    if q_a is None:  # no accelerometer correction: the smoothed bias is all there is
+        return q_2, bias, sigma, flags_2, s_2
+    given[:, G.qa:G.qa + 4] = q_a
+    q_3, _, _, flags_3, rec_3, s_3 = run_online(t, gyr, acc, mag, params, mode, q0, given=given,
+                                                 given_inclination=True, record=True)
+    flags = flags_3.copy()
+    flags[0] = flags_1[0]
+    if mode != "marg":
+        return q_3, bias, sigma, flags, s_3
+    delta = rts_heading(rec_3[:, R.delta], rec_3[:, R.heading_var], rec_3[:, R.heading_var_prior],
+                        rec_3[:, R.heading_stepped])
+    z = np.zeros((len(t), 4))
+    z[:, 0] = np.cos(0.5 * delta)
+    z[:, 3] = np.sin(0.5 * delta)
+    return quat.multiply(z, quat.multiply(q_a, rec_3[:, R.qg:R.qg + 4])), bias, sigma, flags, s_3

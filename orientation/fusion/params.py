@@ -1,10 +1,10 @@
 """Tuning parameters of the fusion filter: one frozen dataclass, physical units.
 
-Every rate-dependent quantity is a time constant in seconds or a noise density, never a
-per-sample gain, so one parameter set serves any sampling rate; the per-sample
-coefficients are derived from these and the sample interval in ``coefficients.py``.
-Angles are in degrees and angular rates in deg/s here (readable); the filter works in
-radians internally.
+Every rate-dependent quantity is a time constant in seconds, a noise level or an
+uncertainty in the sensor's units, never a per-sample gain, so one parameter set serves any
+sampling rate; the coefficients per correction interval are derived from these in
+``coefficients.py``. Angles are in degrees and angular rates in deg/s here (readable); the
+filter works in radians internally.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ __all__ = ["FusionParams"]
 
 @dataclass(frozen=True)
 class FusionParams:
-    """Tuning of ``FusionFilter`` / ``fuse``. The defaults are the one documented set.
+    """Tuning of ``FusionFilter`` / ``fuse``. The defaults are the one documented set
+    (chosen by the cross-validated procedure of bench/broad.py, see the README).
 
     Inclination (accelerometer):
         tau_acc: s, time constant of the 2nd-order Butterworth low-pass applied to the
@@ -24,35 +25,41 @@ class FusionParams:
         acc_min_norm: m/s^2, readings below are "gravity-free" (zero, free fall, a
             linear-acceleration sensor) and skipped.
         acc_max_dev: m/s^2, readings whose norm differs from ``gravity`` by more are
-            rejected (shocks, taps); the last accepted reading is held instead. Off by
-            default: the low-pass in the almost-inertial frame already averages linear
-            accelerations, while a gate that holds for long biases the inclination (on
-            BROAD a 10 m/s^2 gate costs degrees in the fast-translation trials).
+            rejected (shocks, taps). Off by default: the low-pass in the almost-inertial
+            frame already averages linear accelerations, while a gate that holds for long
+            biases the inclination.
         gravity: m/s^2, nominal gravity for ``acc_max_dev``.
-        acc_hold_time: s, how long the last accepted reading (in the almost-inertial
-            frame) keeps feeding the low-pass when readings are missing.
+        acc_hold_time: s, how long the last block mean (in the almost-inertial frame) keeps
+            feeding the low-pass while readings are missing.
     Heading (magnetometer):
-        tau_mag: s, steady-state time constant of the heading correction (a scalar Kalman
-            filter: faster while starting and after rejected readings).
-        mag_soft_max_deg: deg, a rejected (disturbed) reading still pulls the heading with
-            its weight times Tukey's biweight (1 - (eps / mag_soft_max)^2)^2, eps the size of
-            the disturbance (relative norm change and dip change, as an angle); beyond it,
-            or with 0, the reading is not used.
+        tau_mag: s, steady-state time constant of the heading correction in an undisturbed
+            field (a scalar Kalman filter: faster while starting and after distrusted readings).
         mag_min_norm: uT, readings below are skipped (zero vectors).
-        mag_current_tau: s, low-pass of the field norm and dip used by the detector.
+        mag_delay: s, the magnetometer's latency behind the gyro: a reading is the field
+            this long ago, brought to the present by the gyro rate before use.
+    Field model (magnetic.py):
+        mag_field_sigma_uT: uT, error of the measured field in an undisturbed place (field
+            inhomogeneity, calibration), over about a second; the heading error of an
+            undisturbed reading is this over the horizontal field.
+        mag_tolerance_uT: uT, deviation of the field's norm or vertical component from the
+            model (low-passed over mag_field_tau) that makes it inconsistent.
+        mag_field_tau: s, low-pass of the deviations.
+        mag_offset_sigma_uT: uT, initial uncertainty of the hard-iron offset (the
+            magnetometer's calibration residual).
+        mag_offset_jump_uT: uT, uncertainty given to the offset when the field jumps (the
+            largest magnet attached to the sensor that is learnt as an offset).
+        mag_offset_walk: uT/sqrt(s), random walk of the offset.
+        mag_jump_time: s, the field model must be inconsistent this long to count as a jump.
+        mag_confirm_angle_deg: deg, after a jump the new offset is used for the heading only
+            once it is precise and has stayed consistent while the sensor turned this far
+            (an anomaly fixed in the earth frame turns with the earth, not with the sensor,
+            and shows as an inconsistency).
+        mag_min_undisturbed_time: s, the offset from before a jump must fit this long
+            before it is restored.
         mag_ref_tau: s, adaptation time of the reference norm and dip.
-        mag_norm_th: relative deviation of the norm from the reference that counts as
-            a disturbance.
-        mag_dip_th_deg: deg, deviation of the dip angle that counts as a disturbance.
-        mag_min_undisturbed_time: s, the field must look undisturbed this long before
-            it is used again.
-        mag_max_rejection_time: s, a disturbance is rejected at most this long (less
-            what undisturbed time has paid back), then the field is used regardless.
-        mag_rejection_factor: rejection time paid back per second of undisturbed field.
-        mag_new_time / mag_new_first_time: s, a new homogeneous field (constant norm and
-            dip while the sensor turns faster than ``mag_new_min_gyr_dps``) is accepted
-            as the reference after this long (first_time: before any reference was
-            confirmed).
+        mag_new_time / mag_new_first_time: s, a new homogeneous field (constant norm and dip
+            while the sensor turns faster than ``mag_new_min_gyr_dps``) is accepted as the
+            reference after this long (first_time: to confirm the first field).
         mag_new_min_gyr_dps: deg/s.
     Gyroscope bias:
         bias_sigma_init_dps: deg/s, initial standard deviation (and upper bound) of the bias.
@@ -61,11 +68,11 @@ class FusionParams:
         bias_sigma_drift_dps: deg/s.
         bias_sigma_motion_dps: deg/s, noise of the bias seen through the inclination
             correction during motion, for a correlation time of ``tau_acc``.
+        gyro_scale_sigma: relative scale-factor and misalignment uncertainty of the gyro:
+            adds gyro_scale_sigma * |w| (low-passed) to that noise, since a scale error
+            turns the estimate like a bias that is proportional to the rate.
         bias_sigma_rest_dps: deg/s, noise of the low-passed rate at rest, for a
             correlation time of ``rest_tau``.
-        bias_sigma_mag_dps: deg/s, noise of the vertical bias seen through the heading
-            correction, for a correlation time of ``tau_mag`` (0: the magnetometer does
-            not inform the bias).
         bias_clip_dps: deg/s, the estimate is clipped to +-this per axis.
         bias_motion: estimate the bias during motion (else only at rest).
     Rest detection:
@@ -73,33 +80,33 @@ class FusionParams:
         rest_min_time: s, the conditions must hold this long.
         rest_th_gyr_dps: deg/s, bound on the rate and its deviation from its low-pass.
         rest_th_acc: m/s^2, bound on the accelerometer's deviation from its low-pass.
-    Offline (fuse(..., offline=True)):
-        tau_mag_offline: s, longest heading time constant of the final forward and backward
-            passes, which run with the smoothed (known) bias, so the gyro can bridge longer.
-        offline_heading_budget_deg: deg, those passes use the heading time constant
-            budget / sigma_b (sigma_b the smoothed bias deviation), in [tau_mag, tau_mag_offline].
-        offline_heading_time: s, a pass that has gone this long without a heading
-            correction counts its heading twice as uncertain when the passes are merged.
     Timing:
+        correction_interval: s, the corrections (inclination, bias, rest low-passes, field
+            model, heading) run at this interval on the means of the readings since the last
+            one; the gyro is integrated at every sample.
         max_dt: s, longer sample intervals are gaps: the gyro step is skipped and counted.
     """
 
-    tau_acc: float = 3.0
+    tau_acc: float = 2.0
     acc_min_norm: float = 2.0
     acc_max_dev: float = 1.0e6
     gravity: float = 9.81
     acc_hold_time: float = 1.0
 
-    tau_mag: float = 20.0
-    mag_soft_max_deg: float = 20.0
+    tau_mag: float = 160.0
     mag_min_norm: float = 1.0
-    mag_current_tau: float = 0.05
-    mag_ref_tau: float = 20.0
-    mag_norm_th: float = 0.1
-    mag_dip_th_deg: float = 10.0
+    mag_delay: float = 0.01
+
+    mag_field_sigma_uT: float = 1.5
+    mag_tolerance_uT: float = 4.0
+    mag_field_tau: float = 0.3
+    mag_offset_sigma_uT: float = 0.1
+    mag_offset_jump_uT: float = 60.0
+    mag_offset_walk: float = 0.001
+    mag_jump_time: float = 0.5
+    mag_confirm_angle_deg: float = 60.0
     mag_min_undisturbed_time: float = 0.5
-    mag_max_rejection_time: float = 60.0
-    mag_rejection_factor: float = 2.0
+    mag_ref_tau: float = 20.0
     mag_new_time: float = 20.0
     mag_new_first_time: float = 5.0
     mag_new_min_gyr_dps: float = 20.0
@@ -108,8 +115,8 @@ class FusionParams:
     bias_forgetting_time: float = 100.0
     bias_sigma_drift_dps: float = 0.1
     bias_sigma_motion_dps: float = 0.05
+    gyro_scale_sigma: float = 0.004
     bias_sigma_rest_dps: float = 0.03
-    bias_sigma_mag_dps: float = 0.5
     bias_clip_dps: float = 2.0
     bias_motion: bool = True
 
@@ -118,10 +125,7 @@ class FusionParams:
     rest_th_gyr_dps: float = 2.0
     rest_th_acc: float = 0.5
 
-    tau_mag_offline: float = 45.0
-    offline_heading_budget_deg: float = 2.0
-    offline_heading_time: float = 20.0
-
+    correction_interval: float = 0.02
     max_dt: float = 0.5
 
     def __post_init__(self) -> None:
@@ -130,11 +134,15 @@ class FusionParams:
                 continue
             if not (value == value and value >= 0.0):
                 raise ValueError(f"FusionParams.{name} must be a number >= 0, got {value!r}")
-        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time",
-                     "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt", "bias_forgetting_time"):
+        for name in _POSITIVE:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"FusionParams.{name} must be > 0")
 
     def to_dict(self) -> dict:
         """The parameters as a plain (JSON-safe) dict."""
         return asdict(self)
+
+
+#: Time constants, intervals and noise levels that must be strictly positive.
+_POSITIVE = ("tau_acc", "tau_mag", "mag_field_sigma_uT", "mag_tolerance_uT", "mag_field_tau", "mag_ref_tau",
+             "rest_tau", "bias_forgetting_time", "correction_interval", "max_dt")

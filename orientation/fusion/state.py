@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .step import STATE_FIELDS
+from .layout import STATE
 
 __all__ = ["FusionState"]
 
@@ -19,15 +19,15 @@ __all__ = ["FusionState"]
 @dataclass(frozen=True)
 class FusionState:
     """mode: the requested mode; tare: (w, x, y, z) output offset, q_out = tare * q;
-    values: the filter state, one float per name of ``step.STATE_FIELDS``."""
+    values: the filter state, one float per name of ``layout.STATE.names``."""
 
     mode: str
     tare: tuple[float, float, float, float]
     values: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        if len(self.values) != len(STATE_FIELDS):
-            raise ValueError(f"FusionState needs {len(STATE_FIELDS)} values, got {len(self.values)}")
+        if len(self.values) != len(STATE.names):
+            raise ValueError(f"FusionState needs {len(STATE.names)} values, got {len(self.values)}")
         if len(self.tare) != 4:
             raise ValueError("FusionState.tare must be a quaternion (w, x, y, z)")
         if not all(math.isfinite(v) for v in (*self.values, *self.tare)):
@@ -38,7 +38,7 @@ class FusionState:
         return {
             "mode": self.mode,
             "tare": [float(v) for v in self.tare],
-            "filter": {name: float(v) for name, v in zip(STATE_FIELDS, self.values)},
+            "filter": {name: float(v) for name, v in zip(STATE.names, self.values)},
         }
 
     @classmethod
@@ -46,11 +46,11 @@ class FusionState:
         """Inverse of to_dict; raises ValueError on a missing or unknown field."""
         try:
             filt = d["filter"]
-            missing = [name for name in STATE_FIELDS if name not in filt]
-            unknown = [name for name in filt if name not in STATE_FIELDS]
+            missing = [name for name in STATE.names if name not in filt]
+            unknown = [name for name in filt if name not in STATE.names]
             if missing or unknown:
                 raise ValueError(f"state fields missing {missing} / unknown {unknown}")
             return cls(str(d["mode"]), tuple(float(v) for v in d["tare"]),
-                       tuple(float(filt[name]) for name in STATE_FIELDS))
+                       tuple(float(filt[name]) for name in STATE.names))
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a FusionState dict: {exc}") from exc

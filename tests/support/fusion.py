@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 from imutrack.orientation import quaternion as quat
-from imutrack.orientation.fusion import FusionFilter
+from imutrack.orientation.fusion import FusionFilter, FusionParams
 from imutrack.orientation.sample import SampleBatch
 
 G = 9.81
 M_EARTH = np.array([0.0, 20.0, -40.0])  # uT, ENU: north and down (dip ~63 deg)
+
+#: The defaults for these exact sensors: their magnetometer has no latency, so none is compensated.
+EXACT = FusionParams(mag_delay=0.0)
 
 
 def gyro_for(q: np.ndarray, t: np.ndarray) -> np.ndarray:

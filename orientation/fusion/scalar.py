@@ -1,0 +1,81 @@
+"""Scalar 3-vector and quaternion helpers of the fusion blocks (plain floats, ``math`` only).
+
+Quaternions are (w, x, y, z), scalar first, Hamilton product; each helper takes and
+returns components so the compiled kernel allocates nothing. ``jitable``: plain Python
+calls them as they are, compiled kernels inline them.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .._jit import jitable
+
+__all__ = ["qmul", "qrot", "qrot_inverse", "wrap", "plausible3", "store_unit_q", "load_q",
+           "GYR_LIMIT", "ACC_LIMIT", "MAG_LIMIT", "TWO_PI"]
+
+TWO_PI = 2.0 * math.pi
+
+#: Largest plausible reading of each sensor, per axis: gyro rad/s (MEMS ranges end near
+#: 70 rad/s), accelerometer m/s^2 (1000 g), magnetometer uT (0.1 T). A reading beyond is
+#: invalid (wrong units, corrupted bytes): skipped and counted like NaN, which also keeps
+#: every square and product in the filter far from overflow.
+GYR_LIMIT = 1.0e3
+ACC_LIMIT = 1.0e4
+MAG_LIMIT = 1.0e5
+
+
+@jitable
+def qmul(aw, ax, ay, az, bw, bx, by, bz):
+    """Hamilton product a b of two quaternions given by components."""
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+@jitable
+def qrot(w, x, y, z, vx, vy, vz):
+    """The sandwich q v q* of a unit q: v + 2 w (u x v) + 2 u x (u x v), u = (x, y, z)."""
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + y * tz - z * ty,
+            vy + w * ty + z * tx - x * tz,
+            vz + w * tz + x * ty - y * tx)
+
+
+@jitable
+def qrot_inverse(w, x, y, z, vx, vy, vz):
+    """q* v q of a unit q (the inverse rotation)."""
+    return qrot(w, -x, -y, -z, vx, vy, vz)
+
+
+@jitable
+def load_q(s, i):
+    """The quaternion stored at s[i..i+3]."""
+    return s[i], s[i + 1], s[i + 2], s[i + 3]
+
+
+@jitable
+def store_unit_q(s, i, w, x, y, z):
+    """Store (w, x, y, z) / |.| at s[i..i+3]."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    s[i] = w / n
+    s[i + 1] = x / n
+    s[i + 2] = y / n
+    s[i + 3] = z / n
+
+
+@jitable
+def wrap(angle):
+    """angle (rad) wrapped into [-pi, pi)."""
+    return angle - TWO_PI * math.floor((angle + math.pi) / TWO_PI)
+
+
+@jitable
+def plausible3(x, y, z, limit):
+    """All three finite and below ``limit`` in magnitude (NaN compares False)."""
+    return abs(x) < limit and abs(y) < limit and abs(z) < limit
