@@ -1,11 +1,13 @@
 """Simulated IMU: closed-form motion profiles -> ground truth + synthetic samples.
 
 ``profiles`` gives deterministic motions (orientation and position as formulas in
-time); ``imu`` reads them through a noisy, seeded gyro/accelerometer/magnetometer.
+time); ``imu`` reads them through a noisy, seeded gyro/accelerometer/magnetometer, with
+optional disturbances (an attached magnet, a field anomaly along the path, tapping,
+vibration).
 """
 
-from .imu import SENSORS, ImuSpec, SimulatedImu, Truth
-from .profiles import PROFILES, Coning, ConstantRate, Profile, Sinusoid, SmoothRandom, Static, make_profile
+from .imu import SENSORS, AttachedMagnet, FieldAnomaly, ImuSpec, SimulatedImu, Tapping, Truth, Vibration
+from .profiles import PROFILES, Bursts, Coning, ConstantRate, Profile, Sinusoid, SmoothRandom, Static, make_profile
 
 __all__ = [
     "SENSORS",
@@ -19,5 +21,10 @@ __all__ = [
     "Sinusoid",
     "Coning",
     "SmoothRandom",
+    "Bursts",
+    "AttachedMagnet",
+    "FieldAnomaly",
+    "Tapping",
+    "Vibration",
     "make_profile",
 ]

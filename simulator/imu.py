@@ -20,7 +20,13 @@ a trustworthy oracle: any remaining error of an estimator is its own.
 
 The accelerometer reads the specific force in the sensor frame,
 q(t_k)* (a_lin(t_k) + (0, 0, g)) q(t_k) + noise, and the magnetometer the earth
-field q(t_k)* m_E q(t_k) + noise, m_E = B (0, cos dip, -sin dip) in ENU.
+field q(t_k)* m_E q(t_k) + noise, m_E = B (0, cos dip, -sin dip) in ENU. Optional sensor
+errors (off by default): a gyro scale-factor error (1 + s_i) per axis, and a magnetometer
+latency d (the reading at t_k is the field at t_k - d, seen with q(t_k - d)).
+
+Disturbances (``disturbances=``, see ``AttachedMagnet``, ``FieldAnomaly``, ``Tapping``,
+``Vibration``) add to the readings as functions of time only, so a run stays deterministic
+and streaming; none of them changes the ground truth.
 
 Output is deterministic and streaming: every noise source has its own generator,
 spawned from ``np.random.SeedSequence(seed)``, so the samples depend only on the
@@ -38,7 +44,8 @@ import numpy as np
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.sample import SampleBatch
 
-__all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS"]
+__all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS", "AttachedMagnet", "FieldAnomaly", "Tapping",
+           "Vibration"]
 
 SENSORS = frozenset({"gyr", "acc", "mag"})
 
@@ -47,6 +54,7 @@ _STREAMS = ("jitter", "gyr", "bias_walk", "acc", "mag")
 
 _NON_NEGATIVE = (
     "gyro_noise_density", "gyro_bias_walk", "accel_noise_density", "mag_noise", "earth_field_uT", "gravity",
+    "mag_delay_s",
 )
 
 
@@ -64,6 +72,9 @@ class ImuSpec:
     earth_field_uT: magnitude B of the earth's magnetic field, uT.
     dip_deg: inclination of the field below the horizontal, deg (positive: points down).
     gravity: magnitude of gravity, m/s^2.
+    gyro_scale_error: relative scale-factor error of each gyro axis (the gyro reads
+        (1 + s_i) times the rate), default none.
+    mag_delay_s: magnetometer latency, s: its reading at t is the field at t - mag_delay_s.
     """
 
     gyro_noise_density: float = math.radians(0.007)
@@ -74,12 +85,18 @@ class ImuSpec:
     earth_field_uT: float = 50.0
     dip_deg: float = 60.0
     gravity: float = 9.80665
+    gyro_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_delay_s: float = 0.0
 
     def __post_init__(self) -> None:
         bias = tuple(float(b) for b in self.gyro_bias)
         if len(bias) != 3 or not all(math.isfinite(b) for b in bias):
             raise ValueError(f"gyro_bias must be 3 finite numbers, got {self.gyro_bias!r}")
         object.__setattr__(self, "gyro_bias", bias)
+        scale = tuple(float(v) for v in self.gyro_scale_error)
+        if len(scale) != 3 or not all(math.isfinite(v) for v in scale):
+            raise ValueError(f"gyro_scale_error must be 3 finite numbers, got {self.gyro_scale_error!r}")
+        object.__setattr__(self, "gyro_scale_error", scale)
         for name in _NON_NEGATIVE:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -101,6 +118,106 @@ class ImuSpec:
         return self.earth_field_uT * np.array([0.0, math.cos(dip), -math.sin(dip)])
 
 
+def _window(t: np.ndarray, start: float, end: float, ramp: float) -> np.ndarray:
+    """1 inside [start, end], 0 outside, with raised-cosine ramps of ``ramp`` s at both ends."""
+    if ramp <= 0.0:
+        return ((t >= start) & (t < end)).astype(np.float64)
+    up = np.clip((t - start) / ramp, 0.0, 1.0)
+    down = np.clip((end - t) / ramp, 0.0, 1.0)
+    return 0.25 * (1.0 - np.cos(np.pi * up)) * (1.0 - np.cos(np.pi * down))
+
+
+@dataclass(frozen=True)
+class AttachedMagnet:
+    """A magnet fixed to the sensor from start_s to end_s: a hard-iron offset ``offset_uT``
+    (x, y, z, sensor frame) added to the magnetometer, appearing and leaving over ramp_s."""
+
+    offset_uT: tuple[float, float, float]
+    start_s: float = 0.0
+    end_s: float = math.inf
+    ramp_s: float = 0.2
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        if mag is not None:
+            mag += _window(t, self.start_s, self.end_s, self.ramp_s)[:, None] * np.asarray(self.offset_uT)
+
+
+@dataclass(frozen=True)
+class FieldAnomaly:
+    """A stationary magnet or piece of iron along the path: a field ``field_uT`` (ENU) fixed
+    in the earth frame, felt from start_s to end_s (the stretch of the path near it), with
+    raised-cosine ramps of ramp_s as the sensor comes and goes."""
+
+    field_uT: tuple[float, float, float]
+    start_s: float
+    end_s: float
+    ramp_s: float = 0.5
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        if mag is not None:
+            field = _window(t, self.start_s, self.end_s, self.ramp_s)[:, None] * np.asarray(self.field_uT)
+            mag += quat.rotate(quat.conjugate(q), field)
+
+
+@dataclass(frozen=True)
+class Tapping:
+    """Finger taps every ``interval_s`` from start_s to end_s: each a half-sine impulse of
+    ``peak_m_s2`` lasting ``duration_s`` on the accelerometer along a direction fixed per tap
+    (seeded by ``seed`` and the tap's number), and one full sine period of ``gyr_peak_rad_s``
+    on the gyro (a jolt that leaves the orientation unchanged)."""
+
+    interval_s: float = 1.0
+    peak_m_s2: float = 30.0
+    duration_s: float = 0.01
+    gyr_peak_rad_s: float = 0.5
+    start_s: float = 0.0
+    end_s: float = math.inf
+    seed: int = 0
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        n = np.floor((t - self.start_s) / self.interval_s)
+        u = t - self.start_s - n * self.interval_s
+        on = (u < self.duration_s) & (t >= self.start_s) & (t < self.end_s)
+        if not np.any(on):
+            return
+        phase = np.pi * u[on] / self.duration_s
+        dirs = np.array([_tap_direction(self.seed, int(k)) for k in n[on]])
+        if acc is not None:
+            acc[on] += self.peak_m_s2 * np.sin(phase)[:, None] * dirs
+        gyr[on] += self.gyr_peak_rad_s * np.sin(2.0 * phase)[:, None] * dirs[:, ::-1]
+
+
+def _tap_direction(seed: int, k: int) -> np.ndarray:
+    v = np.random.default_rng([seed, k]).standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True)
+class Vibration:
+    """A vibrating motor (a phone) on the sensor from start_s to end_s: sinusoidal acceleration
+    of ``amplitude_m_s2`` per axis at ``frequency_hz`` (sensor frame, axis phases 0, 2pi/3,
+    4pi/3), and a rocking about the fixed axis (1, 1, 1) / sqrt(3) at rate amplitude
+    ``gyr_amplitude_rad_s`` (zero mean, about one axis, so it adds no coning drift: the
+    orientation is unchanged to within gyr_amplitude / (2 pi f))."""
+
+    frequency_hz: float = 150.0
+    amplitude_m_s2: float = 3.0
+    gyr_amplitude_rad_s: float = 0.2
+    start_s: float = 0.0
+    end_s: float = math.inf
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        on = ((t >= self.start_s) & (t < self.end_s))[:, None]
+        phase = TWO_PI * self.frequency_hz * t[:, None] + np.array([0.0, TWO_PI / 3, 2 * TWO_PI / 3])
+        wave = np.where(on, np.sin(phase), 0.0)
+        if acc is not None:
+            acc += self.amplitude_m_s2 * wave
+        gyr += self.gyr_amplitude_rad_s / math.sqrt(3.0) * wave[:, :1]
+
+
+TWO_PI = 2.0 * math.pi
+
+
 @dataclass(frozen=True, eq=False)
 class Truth:
     """Ground truth of a batch of n samples.
@@ -120,11 +237,12 @@ class SimulatedImu:
     rate_hz: nominal sample rate, Hz. spec: the error model (ImuSpec). seed: selects
     the noise and jitter. jitter_s: standard deviation of the timestamp jitter, s.
     sensors: which of "gyr", "acc", "mag" are present ("gyr" is required); the
-    others are None in the batches.
+    others are None in the batches. disturbances: AttachedMagnet, FieldAnomaly, Tapping,
+    Vibration (any object with apply(t, q, gyr, acc, mag) adding to the readings in place).
     """
 
     def __init__(self, profile, rate_hz: float = 200.0, spec: ImuSpec = ImuSpec(), seed: int = 0,
-                 jitter_s: float = 0.0, sensors=SENSORS) -> None:
+                 jitter_s: float = 0.0, sensors=SENSORS, disturbances=()) -> None:
         sensors = frozenset(sensors)
         allowed = ", ".join(sorted(SENSORS))
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
@@ -139,6 +257,7 @@ class SimulatedImu:
         self.seed = seed
         self.jitter_s = float(jitter_s)
         self.sensors = sensors
+        self.disturbances = tuple(disturbances)
         self.reset()
 
     def reset(self) -> None:
@@ -174,7 +293,7 @@ class SimulatedImu:
         walk = np.cumsum(np.vstack((self._walk, walk_steps)), axis=0)[1:]
         bias = np.asarray(spec.gyro_bias) + walk
         gyr_sigma = spec.gyro_noise_density * math.sqrt(rate)
-        gyr = mean_rate + bias + gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
+        gyr = mean_rate * (1.0 + np.asarray(spec.gyro_scale_error)) + bias + gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
 
         to_sensor = quat.conjugate(q)
         acc = mag = None
@@ -184,7 +303,10 @@ class SimulatedImu:
             acc = quat.rotate(to_sensor, specific_force) + acc_sigma * self._rng["acc"].standard_normal((n, 3))
         if "mag" in self.sensors:
             mag_noise = spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
-            mag = quat.rotate(to_sensor, spec.earth_field) + mag_noise
+            seen = to_sensor if spec.mag_delay_s == 0.0 else quat.conjugate(self.profile.orientation(t - spec.mag_delay_s))
+            mag = quat.rotate(seen, spec.earth_field) + mag_noise
+        for disturbance in self.disturbances:
+            disturbance.apply(t, q, gyr, acc, mag)
 
         self._next_k += n
         self._t_prev = float(t[-1])

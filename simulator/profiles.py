@@ -10,7 +10,8 @@ serve as an exact oracle for the integrators and filters under test:
 * ``linear_acceleration(t)``: (N, 3) second derivative of ``position``, ENU, m/s^2.
 
 The defaults look like a hand-held device moving gently (tens of deg/s).
-``make_profile(name, seed, **kw)`` builds one by the names in ``PROFILES``.
+``Bursts`` alternates fast rotations with rest (a hand that turns the device and puts it
+down). ``make_profile(name, seed, **kw)`` builds one by the names in ``PROFILES``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ __all__ = [
     "Sinusoid",
     "Coning",
     "SmoothRandom",
+    "Bursts",
     "make_profile",
     "PROFILES",
 ]
@@ -212,7 +214,68 @@ class SmoothRandom(Profile):
         return _sum_of_sines(_times(t), -amp * (TWO_PI * freq) ** 2, freq, phase)
 
 
-PROFILES = ("static", "constant", "sinusoid", "coning", "random")
+class Bursts(Profile):
+    """Fast rotations separated by rest: ``move_s`` seconds turning, ``rest_s`` still, repeated.
+
+    Burst j turns about a fixed random unit axis a_j (seeded) at the rate
+    w(u) = peak sin^2(pi u / move_s), u the time into the burst (smooth start and stop, peak
+    ``peak_rate_rad_s``), through the angle theta(u) = peak (u / 2 - move_s sin(2 pi u /
+    move_s) / (4 pi)); the orientation is q(t) = q_j exp(a_j theta(u) / 2), q_j the orientation
+    where the burst starts (q0 for the first). The first burst starts after ``rest_s``, so the
+    motion begins and ends at rest. ``body_rate`` gives the analytic rate.
+    """
+
+    def __init__(self, peak_rate_rad_s: float = 10.0, move_s: float = 4.0, rest_s: float = 6.0,
+                 bursts: int = 8, seed: int = 0, q0=None) -> None:
+        if not (move_s > 0.0 and rest_s >= 0.0 and bursts >= 1):
+            raise ValueError("Bursts needs move_s > 0, rest_s >= 0 and bursts >= 1")
+        self.peak = float(peak_rate_rad_s)
+        self.move = float(move_s)
+        self.rest = float(rest_s)
+        self.bursts = int(bursts)
+        axes = np.random.default_rng(seed).standard_normal((self.bursts, 3))
+        self.axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+        full = 0.5 * self.peak * self.move  # theta at the end of a burst
+        starts = [_unit_q0(q0)]
+        for axis in self.axes:
+            starts.append(quat.multiply(starts[-1], quat.from_rotvec(axis * full)))
+        self._starts = np.array(starts)
+
+    @property
+    def duration_s(self) -> float:
+        """From t = 0 to the end of the rest after the last burst."""
+        return self.rest + self.bursts * (self.move + self.rest)
+
+    def _phase(self, t):
+        """(burst index (clipped), time into the burst clipped to [0, move_s], moving?)"""
+        t = _times(t)
+        period = self.move + self.rest
+        j = np.floor((t - self.rest) / period).astype(int)
+        u = t - self.rest - j * period
+        before = j < 0
+        after = j >= self.bursts
+        j = np.clip(j, 0, self.bursts - 1)
+        u = np.where(before, 0.0, np.where(after, self.move, np.clip(u, 0.0, self.move)))
+        moving = ~before & ~after & (u > 0.0) & (u < self.move)
+        return j, u, moving
+
+    def orientation(self, t) -> np.ndarray:
+        j, u, _ = self._phase(t)
+        theta = self.peak * (0.5 * u - self.move * np.sin(TWO_PI * u / self.move) / (4.0 * math.pi))
+        return quat.multiply(self._starts[j], quat.from_rotvec(self.axes[j] * theta[..., None]))
+
+    def body_rate(self, t) -> np.ndarray:
+        """The analytic angular rate (N, 3), rad/s, sensor frame."""
+        j, u, moving = self._phase(t)
+        rate = np.where(moving, self.peak * np.sin(math.pi * u / self.move) ** 2, 0.0)
+        return self.axes[j] * rate[..., None]
+
+    def moving(self, t) -> np.ndarray:
+        """True while a burst turns the sensor."""
+        return self._phase(t)[2]
+
+
+PROFILES = ("static", "constant", "sinusoid", "coning", "random", "bursts")
 
 _BY_NAME = {"static": Static, "constant": ConstantRate, "sinusoid": Sinusoid, "coning": Coning}
 
@@ -220,11 +283,14 @@ _BY_NAME = {"static": Static, "constant": ConstantRate, "sinusoid": Sinusoid, "c
 def make_profile(name: str, seed: int = 0, **kw) -> Profile:
     """The profile called ``name`` (one of PROFILES), built with keyword arguments ``kw``.
 
-    ``seed`` selects the motion of "random"; the other profiles are fixed and ignore it.
+    ``seed`` selects the motion of "random" and the axes of "bursts"; the other profiles are
+    fixed and ignore it.
     Raises ValueError for an unknown name.
     """
     if name == "random":
         return SmoothRandom(seed=seed, **kw)
+    if name == "bursts":
+        return Bursts(seed=seed, **kw)
     if name not in _BY_NAME:
         raise ValueError(f"unknown profile {name!r}; expected one of {', '.join(PROFILES)}")
     return _BY_NAME[name](**kw)

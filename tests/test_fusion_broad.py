@@ -1,42 +1,82 @@
-"""Regression guard on a recorded BROAD trial (skipped when the data is absent).
+"""Regression guard on every BROAD trial (skipped when the recordings are absent).
 
-BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, Data 6(7), 2021, CC BY 4.0.
+The figures are the shipped defaults' scores as bench/broad.py measures them (BROAD's
+metric: RMS total error over the movement samples, deg; inclination for imu mode). A
+change that makes any trial worse by more than max(0.05 deg, 3 %), or a mean worse by
+0.02 deg, fails; a change that improves them should update the table (and the README).
+
+BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD - A Benchmark for Robust Inertial
+Orientation Estimation", Data 6(7), 2021, doi:10.3390/data6070072, CC BY 4.0.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from imutrack.drivers.logs import open_log
 from imutrack.orientation.fusion import fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
 from imutrack.orientation.sample import SampleBatch
-from support import BROAD
 
-TRIAL = BROAD / "05_undisturbed_slow_rotation_with_breaks_B.hdf5"
+#: trial: (marg online, marg offline, imu online inclination), deg
+EXPECTED = {
+    "01_undisturbed_slow_rotation_A": (1.27, 2.97, 0.53),
+    "02_undisturbed_slow_rotation_B": (1.12, 0.66, 0.40),
+    "04_undisturbed_slow_rotation_with_breaks_A": (1.28, 1.56, 0.67),
+    "05_undisturbed_slow_rotation_with_breaks_B": (0.77, 0.40, 0.36),
+    "07_undisturbed_fast_rotation_B": (1.65, 1.43, 1.02),
+    "08_undisturbed_fast_rotation_with_breaks_A": (2.59, 1.76, 1.46),
+    "10_undisturbed_slow_translation_A": (1.13, 1.58, 0.54),
+    "11_undisturbed_slow_translation_B": (0.90, 0.33, 0.59),
+    "15_undisturbed_fast_translation_A": (2.25, 2.49, 0.58),
+    "16_undisturbed_fast_translation_B": (0.82, 0.79, 0.64),
+    "21_undisturbed_fast_combined": (2.16, 1.89, 1.53),
+    "24_disturbed_tapping_A": (1.32, 1.00, 0.60),
+    "25_disturbed_tapping_B": (2.02, 0.87, 0.58),
+    "27_disturbed_phone_vibration_B": (7.08, 5.96, 0.64),
+    "28_disturbed_stationary_magnet_A": (2.12, 1.44, 1.18),
+    "30_disturbed_stationary_magnet_C": (1.53, 1.51, 1.24),
+    "32_disturbed_attached_magnet_1cm": (1.02, 1.44, 0.78),
+    "33_disturbed_attached_magnet_2cm": (1.25, 1.81, 0.73),
+    "35_disturbed_attached_magnet_4cm": (1.17, 1.40, 0.71),
+    "36_disturbed_attached_magnet_5cm": (1.40, 1.88, 0.83),
+}
+MEANS = (1.743, 1.658, 0.781)
+
+
+def allowed(expected: float) -> float:
+    return expected + max(0.05, 0.03 * expected)
 
 
 @pytest.fixture(scope="module")
-def trial():
-    if not TRIAL.exists():
-        pytest.skip(f"BROAD trial not found at {TRIAL}")
-    h5py = pytest.importorskip("h5py")
-    with h5py.File(TRIAL, "r") as h:
-        rate = float(h.attrs["sampling_rate"])
-        gyr, acc, mag = (np.asarray(h[k], dtype=np.float64) for k in ("imu_gyr", "imu_acc", "imu_mag"))
-        ref = np.asarray(h["opt_quat"], dtype=np.float64)
-        movement = np.asarray(h["movement"], dtype=bool)
-    return SampleBatch(np.arange(len(gyr)) / rate, gyr, acc, mag), ref, movement
+def scores(broad_trials):
+    out = {}
+    for path in broad_trials:
+        recording = open_log(path)
+        batch, ref, valid = recording.batch, recording.reference, recording.reference_valid
+        online = fuse(batch)
+        offline = fuse(batch, offline=True)
+        imu = fuse(SampleBatch(batch.t, batch.gyr, batch.acc), mode="imu")
+        assert online.mode == offline.mode == "marg"
+        out[path.stem] = (rmse_deg(error_angles(online.q, ref).total, valid),
+                          rmse_deg(error_angles(offline.q, ref).total, valid),
+                          rmse_deg(error_angles(imu.q, ref).inclination, valid))
+    return out
 
 
-@pytest.mark.parametrize("offline", [False, True])
-def test_marg_error_on_a_broad_trial(trial, offline):
-    batch, ref, movement = trial
-    r = fuse(batch, offline=offline)
-    assert r.mode == "marg"
-    assert rmse_deg(error_angles(r.q, ref).total, movement) < 5.0
+def test_every_trial_is_guarded(scores):
+    assert set(scores) == set(EXPECTED)
 
 
-def test_imu_inclination_on_a_broad_trial(trial):
-    batch, ref, movement = trial
-    r = fuse(SampleBatch(batch.t, batch.gyr, batch.acc), mode="imu")
-    assert rmse_deg(error_angles(r.q, ref).inclination, movement) < 2.0
+@pytest.mark.parametrize("trial", sorted(EXPECTED))
+def test_no_broad_trial_gets_worse(scores, trial):
+    if trial not in scores:
+        pytest.skip(f"{trial} not among the recordings present")
+    for label, got, expected in zip(("online", "offline", "imu inclination"), scores[trial], EXPECTED[trial]):
+        assert got <= allowed(expected), f"{trial} {label}: {got:.3f} deg, was {expected:.2f}"
+
+
+def test_the_means_hold(scores):
+    got = np.mean([scores[t] for t in EXPECTED], axis=0)
+    for label, value, expected in zip(("online", "offline", "imu inclination"), got, MEANS):
+        assert value <= expected + 0.02, f"mean {label}: {value:.3f} deg, was {expected:.3f}"

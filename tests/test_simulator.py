@@ -17,6 +17,11 @@ from imutrack.orientation import integrate_gyro
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator import (
     PROFILES,
+    AttachedMagnet,
+    Bursts,
+    FieldAnomaly,
+    Tapping,
+    Vibration,
     Coning,
     ConstantRate,
     ImuSpec,
@@ -350,3 +355,79 @@ def test_spec_earth_field_and_ideal():
 def test_bad_configuration_is_a_clear_value_error(make):
     with pytest.raises(ValueError):
         make()
+
+
+# ---------------------------------------------------------------- bursts, sensor errors, disturbances
+
+
+def test_bursts_rate_is_the_derivative_of_orientation_and_rest_is_still():
+    p = Bursts(peak_rate_rad_s=12.0, move_s=4.0, rest_s=6.0, bursts=3, seed=5)
+    t = np.arange(0.0, p.duration_s, 0.002)
+    q = p.orientation(t)
+    # body rate from the orientation at mid-interval: 2 log(q_k* q_k+1) / dt
+    rel = quat.multiply(quat.conjugate(q[:-1]), q[1:])
+    finite = 2.0 * quat.log(quat.canonical(rel)) / np.diff(t)[:, None]
+    np.testing.assert_allclose(finite, p.body_rate(0.5 * (t[1:] + t[:-1])), atol=2e-4)
+    still = ~p.moving(t)
+    assert np.ptp(Rotation.from_quat(q[still & (t < p.rest)][:, [1, 2, 3, 0]]).as_rotvec(), axis=0).max() == 0.0
+    # each burst turns by peak * move / 2 about its own axis
+    for j in range(p.bursts):
+        start = p.rest + j * (p.move + p.rest)
+        q0, q1 = p.orientation(np.array([start, start + p.move]))
+        turn = Rotation.from_quat(quat.multiply(quat.conjugate(q0), q1)[[1, 2, 3, 0]]).as_rotvec()
+        angle = np.linalg.norm(turn)  # rotvec angle in [0, pi]: compare the rotation
+        expected = Rotation.from_rotvec(p.axes[j] * 0.5 * p.peak * p.move)
+        assert (Rotation.from_rotvec(turn) * expected.inv()).magnitude() < 1e-9 and angle > 0
+        assert abs(abs(np.dot(turn / np.linalg.norm(turn), p.axes[j])) - 1.0) < 1e-9
+
+
+def test_gyro_scale_error_and_magnetometer_latency():
+    p = make_profile("sinusoid")
+    spec = ImuSpec.ideal(gyro_scale_error=(0.01, -0.02, 0.0), mag_delay_s=0.02)
+    batch, truth = SimulatedImu(p, spec=spec).generate(10.0)
+    exact, _ = SimulatedImu(p, spec=ImuSpec.ideal()).generate(10.0)
+    np.testing.assert_allclose(batch.gyr, exact.gyr * [1.01, 0.98, 1.0], atol=1e-15)
+    seen = p.orientation(batch.t - 0.02)  # the field as the sensor was 20 ms before
+    np.testing.assert_allclose(batch.mag, quat.rotate(quat.conjugate(seen), spec.earth_field), atol=1e-12)
+
+
+def test_attached_magnet_adds_its_offset_in_the_sensor_frame():
+    p = make_profile("random", seed=2)
+    offset = (10.0, -20.0, 30.0)
+    base, _ = SimulatedImu(p, spec=ImuSpec.ideal()).generate(10.0)
+    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(AttachedMagnet(offset, 3.0, 6.0, ramp_s=0.0),)).generate(10.0)
+    on = (base.t >= 3.0) & (base.t < 6.0)
+    np.testing.assert_allclose((batch.mag - base.mag)[on], np.tile(offset, (on.sum(), 1)), atol=1e-12)
+    np.testing.assert_array_equal(batch.mag[~on], base.mag[~on])
+    np.testing.assert_array_equal(batch.gyr, base.gyr)
+
+
+def test_field_anomaly_is_fixed_in_the_earth_frame_and_ramps():
+    p = make_profile("random", seed=2)
+    field = (15.0, 0.0, -5.0)
+    base, truth = SimulatedImu(p, spec=ImuSpec.ideal()).generate(10.0)
+    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(FieldAnomaly(field, 3.0, 7.0, ramp_s=1.0),)).generate(10.0)
+    extra = quat.rotate(truth.q, batch.mag - base.mag)  # back in ENU
+    full = (base.t >= 4.0) & (base.t < 6.0)
+    np.testing.assert_allclose(extra[full], np.tile(field, (full.sum(), 1)), atol=1e-12)
+    ramp = (base.t > 3.0) & (base.t < 4.0)
+    share = extra[ramp, 0] / field[0]
+    assert np.all(np.diff(share) > 0) and 0 < share[0] < 0.01 and 0.99 < share[-1] < 1
+    assert np.all(extra[(base.t < 3.0) | (base.t >= 7.0)] == 0.0)
+
+
+def test_taps_and_vibration_leave_the_mean_rate_and_the_orientation_alone():
+    p = make_profile("sinusoid")
+    base, truth = SimulatedImu(p, spec=ImuSpec.ideal()).generate(20.0)
+    for d in (Tapping(interval_s=0.5, peak_m_s2=40.0, duration_s=0.03, gyr_peak_rad_s=2.0),
+              Vibration(frequency_hz=50.0, amplitude_m_s2=5.0, gyr_amplitude_rad_s=1.0)):
+        batch, t2 = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(d,)).generate(20.0)
+        np.testing.assert_array_equal(t2.q, truth.q)
+        extra_gyr = batch.gyr - base.gyr
+        extra_acc = batch.acc - base.acc
+        assert np.abs(extra_acc).max() > 0.9 * (d.peak_m_s2 if isinstance(d, Tapping) else d.amplitude_m_s2)
+        assert np.abs(extra_gyr.mean(axis=0)).max() < 1e-3 * np.abs(extra_gyr).max()
+        # integrating the disturbed ideal gyro still ends about where the motion ends (a
+        # jolt's excursion does not commute with the motion's turn: a small residual per tap)
+        q = integrate_gyro(batch.gyr[1:], np.diff(batch.t), truth.q[0])
+        assert np.degrees(quat.angle_between(q[-1], truth.q[-1])) < (3.0 if isinstance(d, Tapping) else 0.1)
