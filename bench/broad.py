@@ -18,7 +18,8 @@ online score on the trials given" is then
   each group spread over the folds in name order); for each fold the point is chosen on
   the other folds only and scored on the held-out trials; the out-of-fold scores (online
   and offline, the offline smoother using the same parameters) give the cross-validated
-  mean, worst trial and group table;
+  mean, worst trial and group table; leaving out one whole group at a time (chosen
+  without any trial of that kind) is reported too;
 * run on all trials: that point is the shipped default (FusionParams()); the bench says
   so, or warns when the defaults differ from the pick.
 In-sample figures are the defaults scored on all trials (the trials they were chosen on).
@@ -282,6 +283,15 @@ def main(argv=None) -> int:
                 cv_off[i] = score(imutrack(params, offline=True)(trials[i]), trials[i])
             print(f"  fold {f}: held out {', '.join(names[i][:2] for i in test):14s} "
                   f"chose {describe(points[best])}")
+        # A harsher check: leave one whole group out (tuned without any trial of its kind).
+        cv_group = [0.0] * len(trials)
+        for group in sorted({tr.group for tr in trials}):
+            test = [i for i, tr in enumerate(trials) if tr.group == group]
+            train = [i for i, tr in enumerate(trials) if tr.group != group]
+            chosen_point = pick(scores, train)
+            for i in test:
+                cv_group[i] = float(scores[chosen_point, i])
+        print(f"  leave one group out (online): mean {np.mean(cv_group):.3f}, worst {max(cv_group):.2f}")
         best = pick(scores, list(range(len(trials))))
         chosen = dataclasses.replace(FusionParams(), **points[best])
         print(f"  all trials: chose {describe(points[best])}")
@@ -317,8 +327,8 @@ def main(argv=None) -> int:
     group_rows = []
     for group in [g for g in GROUPS if any(tr.group == g for tr in trials)]:
         idx = [i for i, tr in enumerate(trials) if tr.group == group]
-        group_rows.append([f"{group} ({len(idx)})", ""] + [f"{np.mean([c[i] for i in idx]):.2f}" for c in columns])
-    table(group_rows, header)
+        group_rows.append([group, str(len(idx))] + [f"{np.mean([c[i] for i in idx]):.2f}" for c in columns])
+    table(group_rows, ["group", "trials"] + header[2:])
 
     print("\nother methods (mean over all trials)\n")
     others = [("imutrack imu (inclination)", imutrack(defaults, "imu"), "inclination"),

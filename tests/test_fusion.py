@@ -406,3 +406,21 @@ def test_gyro_mode_is_exactly_gyro_integration():
     expected = integrate_gyro(gyr[1:], np.diff(t))
     assert np.max(np.abs(result.q[1:] - expected)) < 1e-12
     assert np.all(result.bias == 0.0) and not result.rest.any()
+
+
+def test_diagnostics_are_the_declared_typed_dict():
+    from typing import get_type_hints
+
+    from imutrack.orientation.fusion import Diagnostics
+
+    batch, _ = noisy_log(n=1500)
+    f = FusionFilter()
+    run_stream(batch, f)
+    d = f.diagnostics()
+    hints = get_type_hints(Diagnostics)
+    assert set(d) == set(hints)
+    for name in ("bias", "bias_sigma", "mag_offset", "mag_offset_sigma"):
+        assert len(d[name]) == 3 and all(isinstance(v, float) and math.isfinite(v) for v in d[name])
+    assert all(isinstance(d[name], bool) for name in ("rest", "mag_disturbed", "acc_rejected"))
+    assert 0.0 <= d["heading_weight"] <= 1.0 and d["mode"] == "marg"
+    assert d["counts"]["samples"] == len(batch)

@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from imutrack.orientation.fusion import FusionParams
-from imutrack.orientation.fusion import bias, heading, inclination, magnetic, rest, step
+from imutrack.orientation.fusion import bias, heading, inclination, kalman, magnetic, rest, step
 from imutrack.orientation.fusion.coefficients import coefficients, refresh
 from imutrack.orientation.fusion.layout import COEF, COUNTERS, GIVEN, RECORD, STATE, C, S
 from imutrack.orientation.fusion.lowpass import butterworth, butterworth_design, butterworth_settle, first_order_gain
@@ -251,7 +251,7 @@ def test_quadratic_form_is_numpys():
     v = rng.standard_normal(3)
     s = [0.0] * STATE.size
     s[S.offset_p:S.offset_p + 6] = [p[0, 0], p[0, 1], p[0, 2], p[1, 1], p[1, 2], p[2, 2]]
-    assert magnetic.quadratic(s, S.offset_p, *v) == pytest.approx(v @ p @ v)
+    assert kalman.quadratic(s, S.offset_p, *v) == pytest.approx(v @ p @ v)
 
 
 def test_offset_filter_finds_the_least_squares_offset():

@@ -1,10 +1,13 @@
 """Drift-free orientation estimation: gyro strapdown integration by quaternion
 exponentials, corrected by the accelerometer (inclination) and the magnetometer
-(heading), with gyro bias estimation, rest and magnetic-disturbance detection.
+(heading), with gyro bias estimation, rest detection and a magnetic field model that
+learns a hard-iron offset and rejects field anomalies.
 
-* ``FusionFilter``: streaming, plain Python, one Sample per ``step`` (live service).
+* ``FusionFilter``: streaming, plain Python, one Sample per ``step`` (live service);
+  ``diagnostics()`` returns a typed ``Diagnostics`` dict.
 * ``fuse``: a whole SampleBatch, compiled with numba; online (the same numbers as the
-  streaming filter) or offline (acausal: forward-backward passes, offline.py).
+  streaming filter) or offline (acausal: the fixed-interval smoother of the same model,
+  offline.py).
 * ``FusionParams`` (tuning, physical units, rate independent), ``FusionState``
   (resumable, JSON-safe), ``FRAMES`` (what each mode's output means).
 
@@ -13,15 +16,29 @@ exponentials, corrected by the accelerometer (inclination) and the magnetometer
     f.q, f.mode, f.frame, f.diagnostics()   # (w, x, y, z) sensor-to-ENU in marg mode
     r = fuse(batch, offline=True)           # r.q (N, 4), r.bias (N, 3), r.rest, ...
 
-The equations are in step.py (one step, shared by both paths) and offline.py.
-On the ten BROAD trials (bench/broad.py, one parameter set) the defaults give a mean
-total RMSE of 1.96 deg online and 1.99 deg offline (marg), 0.59 deg inclination (imu).
+The modules, one concern each (the model is in docs/fusion.md):
+
+    layout.py        the state, coefficient, record and given vectors, declared once
+    params.py        FusionParams;  coefficients.py  params -> coefficients per interval
+    step.py          one step and the batch loop (both paths run it); kernel.py compiles it
+    inclination.py   accelerometer -> q_a;  heading.py  the heading filter (delta)
+    magnetic.py      the field model: hard-iron offset, consistency, trust of a reading
+    bias.py          the gyro bias Kalman filter;  rest.py  rest detection
+    kalman.py        the one measurement update of the 3-vector states (bias, offset)
+    lowpass.py       Butterworth and first-order low-passes;  scalar.py  quaternion helpers
+    filter.py        FusionFilter;  batch.py  fuse();  offline.py  the smoother
+    state.py         FusionState;  modes.py  modes and frames
+
+On the twenty BROAD trials (bench/broad.py; D. Laidig, M. Caruso, A. Cereatti, T. Seel,
+Data 6(7), 2021) the defaults give a mean total RMSE of 1.74 deg online (1.80
+cross-validated) and 1.66 deg offline (1.77 cross-validated), 0.78 deg inclination in imu
+mode; see the README for the table beside vqf.
 """
 
 from .batch import FusionResult, fuse
-from .filter import FusionFilter
+from .filter import Diagnostics, FusionFilter
 from .modes import FRAMES, MODES
 from .params import FusionParams
 from .state import FusionState
 
-__all__ = ["FusionFilter", "FusionParams", "FusionState", "FusionResult", "fuse", "FRAMES", "MODES"]
+__all__ = ["FusionFilter", "FusionParams", "FusionState", "FusionResult", "Diagnostics", "fuse", "FRAMES", "MODES"]

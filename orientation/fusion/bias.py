@@ -10,7 +10,9 @@
                       y = -w_c + LP(R6 b)_xy,   C = LP(R6)_xy,
                       R = (sigma_motion^2 + (s_g^2 LP|w|^2)) tau_acc / T,
                   s_g the gyro scale-factor uncertainty: a scale error turns the estimate
-                  at s_g |w|, which the correction also undoes and which is not bias;
+                  at s_g |w|, which the correction also undoes and which is not bias
+                  (used from 2 tau_acc after the first accelerometer reading: before, the
+                  correction rate is the low-pass's start-up transient);
     update        S = C P C' + R, K = P C' S^-1, b <- b + K (y - C b), P <- P - K C P,
                   then b clipped to +-bias_clip.
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 import math
 
 from .._jit import jitable
+from .kalman import update_row
 from .layout import C, S
 
 __all__ = ["predict", "update_direct", "update_rows", "clip", "store_sigma", "save_prior"]
@@ -48,81 +51,17 @@ def save_prior(s):
 
 @jitable
 def update_direct(s, yx, yy, yz, r):
-    """Update with C = I: S = P + r I, K = P S^-1, b += K (y - b), P -= K P."""
-    p = S.p
-    pxx, pxy, pxz, pyy, pyz, pzz = s[p], s[p + 1], s[p + 2], s[p + 3], s[p + 4], s[p + 5]
-    a, b_, c_, d, e, f = pxx + r, pxy, pxz, pyy + r, pyz, pzz + r
-    # inverse of the symmetric [[a b c] [b d e] [c e f]] by cofactors
-    m00 = d * f - e * e
-    m01 = c_ * e - b_ * f
-    m02 = b_ * e - c_ * d
-    m11 = a * f - c_ * c_
-    m12 = b_ * c_ - a * e
-    m22 = a * d - b_ * b_
-    det = a * m00 + b_ * m01 + c_ * m02
-    m00 /= det
-    m01 /= det
-    m02 /= det
-    m11 /= det
-    m12 /= det
-    m22 /= det
-    k00 = pxx * m00 + pxy * m01 + pxz * m02
-    k01 = pxx * m01 + pxy * m11 + pxz * m12
-    k02 = pxx * m02 + pxy * m12 + pxz * m22
-    k10 = pxy * m00 + pyy * m01 + pyz * m02
-    k11 = pxy * m01 + pyy * m11 + pyz * m12
-    k12 = pxy * m02 + pyy * m12 + pyz * m22
-    k20 = pxz * m00 + pyz * m01 + pzz * m02
-    k21 = pxz * m01 + pyz * m11 + pzz * m12
-    k22 = pxz * m02 + pyz * m12 + pzz * m22
-    ex, ey, ez = yx - s[S.b], yy - s[S.b + 1], yz - s[S.b + 2]
-    s[S.b] += k00 * ex + k01 * ey + k02 * ez
-    s[S.b + 1] += k10 * ex + k11 * ey + k12 * ez
-    s[S.b + 2] += k20 * ex + k21 * ey + k22 * ez
-    s[p] = pxx - (k00 * pxx + k01 * pxy + k02 * pxz)
-    s[p + 1] = pxy - (k00 * pxy + k01 * pyy + k02 * pyz)
-    s[p + 2] = pxz - (k00 * pxz + k01 * pyz + k02 * pzz)
-    s[p + 3] = pyy - (k10 * pxy + k11 * pyy + k12 * pyz)
-    s[p + 4] = pyz - (k10 * pxz + k11 * pyz + k12 * pzz)
-    s[p + 5] = pzz - (k20 * pxz + k21 * pyz + k22 * pzz)
+    """Update with C = I (rest): y - b measured with noise r I, one axis after the other."""
+    for k, y in enumerate((yx, yy, yz)):
+        h = (1.0 if k == 0 else 0.0, 1.0 if k == 1 else 0.0, 1.0 if k == 2 else 0.0)
+        update_row(s, S.b, S.p, h[0], h[1], h[2], y - s[S.b + k], r)
 
 
 @jitable
 def update_rows(s, c00, c01, c02, c10, c11, c12, e0, e1, r):
     """Update with a 2x3 measurement matrix C (rows c0, c1), innovation e = y - C b, noise r I."""
-    p = S.p
-    pxx, pxy, pxz, pyy, pyz, pzz = s[p], s[p + 1], s[p + 2], s[p + 3], s[p + 4], s[p + 5]
-    # u0 = P c0, u1 = P c1 (P symmetric, so C P = [u0'; u1'])
-    u0x = pxx * c00 + pxy * c01 + pxz * c02
-    u0y = pxy * c00 + pyy * c01 + pyz * c02
-    u0z = pxz * c00 + pyz * c01 + pzz * c02
-    u1x = pxx * c10 + pxy * c11 + pxz * c12
-    u1y = pxy * c10 + pyy * c11 + pyz * c12
-    u1z = pxz * c10 + pyz * c11 + pzz * c12
-    s00 = c00 * u0x + c01 * u0y + c02 * u0z + r
-    s01 = c00 * u1x + c01 * u1y + c02 * u1z
-    s11 = c10 * u1x + c11 * u1y + c12 * u1z + r
-    det = s00 * s11 - s01 * s01
-    i00 = s11 / det
-    i01 = -s01 / det
-    i11 = s00 / det
-    # K = [u0 u1] S^-1
-    k0x = u0x * i00 + u1x * i01
-    k1x = u0x * i01 + u1x * i11
-    k0y = u0y * i00 + u1y * i01
-    k1y = u0y * i01 + u1y * i11
-    k0z = u0z * i00 + u1z * i01
-    k1z = u0z * i01 + u1z * i11
-    s[S.b] += k0x * e0 + k1x * e1
-    s[S.b + 1] += k0y * e0 + k1y * e1
-    s[S.b + 2] += k0z * e0 + k1z * e1
-    # P <- P - K C P = P - (K_0 u0' + K_1 u1')
-    s[p] = pxx - (k0x * u0x + k1x * u1x)
-    s[p + 1] = pxy - (k0x * u0y + k1x * u1y)
-    s[p + 2] = pxz - (k0x * u0z + k1x * u1z)
-    s[p + 3] = pyy - (k0y * u0y + k1y * u1y)
-    s[p + 4] = pyz - (k0y * u0z + k1y * u1z)
-    s[p + 5] = pzz - (k0z * u0z + k1z * u1z)
+    dx, dy, dz = update_row(s, S.b, S.p, c00, c01, c02, e0, r)
+    update_row(s, S.b, S.p, c10, c11, c12, e1 - (c10 * dx + c11 * dy + c12 * dz), r)
 
 
 @jitable

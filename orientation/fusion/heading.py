@@ -3,8 +3,11 @@
 z(delta) = exp(delta e_z / 2). A magnetometer measurement is the heading that turns the
 horizontal part of the field in E6 (m6, magnetic.py) to north (+y):
     target = pi/2 - atan2(m6_y, m6_x).
-delta's relative variance p (1/s) grows by T / tau_mag^2 per correction (the gyro's heading
-drifts); a measurement standing for w seconds, weighted by the field model's trust
+delta's relative variance p (1/s) grows per correction by T / tau_mag^2 (the gyro's heading
+drifts slowly) plus T (s_g |w|)^2 (B_h / sigma_f)^2: a gyro scale-factor uncertainty s_g
+turns the heading at s_g |w| while the sensor turns at |w|, relative to the heading noise
+sigma_f / B_h of an undisturbed reading (B_h the horizontal field). So a still sensor keeps
+its heading on the gyro for long, and a fast-turning one follows the field. A measurement standing for w seconds, weighted by the field model's trust
 (magnetic.py: weight in [0, 1]), updates
 
     k = p w' / (1 + p w'),  w' = weight * w,   e = wrap(target - delta),

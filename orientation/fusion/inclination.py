@@ -13,8 +13,8 @@ so far (its error shrinks with the window instead of decaying from one possibly
 accelerated first reading); then the low-pass is settled on it. The first reading aligns
 q_a at once. While readings are missing the last block mean is held for acc_hold_time.
 
-The correction's rotation rate r / T also measures the gyro bias during motion (bias.py):
-``update_motion_bias``.
+The correction's rotation rate r / T also measures the gyro bias during motion (bias.py),
+once the low-pass is past its start-up transient (2 tau_acc after the first reading).
 """
 
 from __future__ import annotations

@@ -44,10 +44,11 @@ from __future__ import annotations
 import math
 
 from .._jit import jitable
+from .kalman import quadratic, update_row
 from .layout import C, S
 from .scalar import MAG_LIMIT, plausible3, qrot
 
-__all__ = ["accept", "accumulate", "start", "correct", "quadratic"]
+__all__ = ["accept", "accumulate", "start", "correct"]
 
 
 @jitable
@@ -88,8 +89,8 @@ def _dip(m6x, m6y, m6z):
 
 @jitable
 def start(s, c, ix, iy, iz):
-    """The first reading (in I): the provisional reference. Returns (m6x, m6y) or None-like
-    (0, 0) for a vertical field."""
+    """The first reading (in I) becomes the provisional reference. Returns (ok, m6x, m6y):
+    ok False (nothing set) for a vertical field, which has no heading."""
     m6x, m6y, m6z = qrot(s[S.qa], s[S.qa + 1], s[S.qa + 2], s[S.qa + 3], ix, iy, iz)
     norm = math.sqrt(m6x * m6x + m6y * m6y + m6z * m6z)
     if m6x * m6x + m6y * m6y < 1e-12 * norm * norm:
@@ -102,34 +103,6 @@ def start(s, c, ix, iy, iz):
     s[S.cand_dip] = s[S.ref_dip]
     s[S.undisturbed_time] = c[C.mag_min_undisturbed_time]
     return True, m6x, m6y
-
-
-@jitable
-def quadratic(s, i, x, y, z):
-    """v' P v for the symmetric P stored (xx, xy, xz, yy, yz, zz) at s[i..i+5]."""
-    return (s[i] * x * x + s[i + 3] * y * y + s[i + 5] * z * z
-            + 2.0 * (s[i + 1] * x * y + s[i + 2] * x * z + s[i + 4] * y * z))
-
-
-@jitable
-def _offset_update(s, hx, hy, hz, e, r):
-    """Offset Kalman update with one row H = (hx, hy, hz), innovation e (uT), noise r (uT^2)."""
-    p = S.offset_p
-    ux = s[p] * hx + s[p + 1] * hy + s[p + 2] * hz
-    uy = s[p + 1] * hx + s[p + 3] * hy + s[p + 4] * hz
-    uz = s[p + 2] * hx + s[p + 4] * hy + s[p + 5] * hz
-    inv = 1.0 / (hx * ux + hy * uy + hz * uz + r)
-    kx, ky, kz = ux * inv, uy * inv, uz * inv
-    s[S.offset] += kx * e
-    s[S.offset + 1] += ky * e
-    s[S.offset + 2] += kz * e
-    s[p] -= kx * ux
-    s[p + 1] -= kx * uy
-    s[p + 2] -= kx * uz
-    s[p + 3] -= ky * uy
-    s[p + 4] -= ky * uz
-    s[p + 5] -= kz * uz
-    return kx * e, ky * e, kz * e
 
 
 @jitable
@@ -193,8 +166,8 @@ def correct(s, c, T, rate, r0x, r0y, r0z, r1x, r1y, r1z, r2x, r2y, r2z):
     _widen(s, S.offset_p, c[C.offset_walk] * c[C.offset_walk] * w)
     if consistent:
         r = sig2 / w
-        dx, dy, dz = _offset_update(s, r2x, r2y, r2z, e_v, r)
-        _offset_update(s, nx, ny, nz, e_n - (nx * dx + ny * dy + nz * dz), r)
+        dx, dy, dz = update_row(s, S.offset, S.offset_p, r2x, r2y, r2z, e_v, r)
+        update_row(s, S.offset, S.offset_p, nx, ny, nz, e_n - (nx * dx + ny * dy + nz * dz), r)
         s[S.inconsistent_time] = 0.0
         s[S.undisturbed_time] += T
     else:
