@@ -293,7 +293,8 @@ class SimulatedImu:
         walk = np.cumsum(np.vstack((self._walk, walk_steps)), axis=0)[1:]
         bias = np.asarray(spec.gyro_bias) + walk
         gyr_sigma = spec.gyro_noise_density * math.sqrt(rate)
-        gyr = mean_rate * (1.0 + np.asarray(spec.gyro_scale_error)) + bias + gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
+        gyr_noise = gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
+        gyr = mean_rate * (1.0 + np.asarray(spec.gyro_scale_error)) + bias + gyr_noise
 
         to_sensor = quat.conjugate(q)
         acc = mag = None
@@ -303,7 +304,9 @@ class SimulatedImu:
             acc = quat.rotate(to_sensor, specific_force) + acc_sigma * self._rng["acc"].standard_normal((n, 3))
         if "mag" in self.sensors:
             mag_noise = spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
-            seen = to_sensor if spec.mag_delay_s == 0.0 else quat.conjugate(self.profile.orientation(t - spec.mag_delay_s))
+            seen = to_sensor  # the field is read with the orientation of mag_delay_s ago
+            if spec.mag_delay_s > 0.0:
+                seen = quat.conjugate(self.profile.orientation(t - spec.mag_delay_s))
             mag = quat.rotate(seen, spec.earth_field) + mag_noise
         for disturbance in self.disturbances:
             disturbance.apply(t, q, gyr, acc, mag)

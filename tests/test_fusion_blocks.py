@@ -14,19 +14,19 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from imutrack.orientation.fusion import FusionParams
-from imutrack.orientation.fusion import bias, heading, inclination, kalman, magnetic, rest, step
+from scipy.spatial.transform import Rotation
+
+from imutrack.orientation.fusion import FusionParams, bias, heading, inclination, kalman, magnetic, rest, step
 from imutrack.orientation.fusion.coefficients import coefficients, refresh
-from imutrack.orientation.fusion.layout import COEF, COUNTERS, GIVEN, RECORD, STATE, C, S
+from imutrack.orientation.fusion.layout import COEF, COUNTERS, DIAG, GIVEN, RECORD, STATE, C, S
 from imutrack.orientation.fusion.lowpass import butterworth, butterworth_design, butterworth_settle, first_order_gain
 from imutrack.orientation.fusion.scalar import qmul, qrot, wrap
-from scipy.spatial.transform import Rotation
 
 signal = pytest.importorskip("scipy.signal")
 
 
-def fresh(mode="marg", params=FusionParams(), dt=0.02):
-    c = coefficients(params, mode)
+def fresh(mode="marg", params=None, dt=0.02):
+    c = coefficients(params or FusionParams(), mode)
     refresh(c, dt)
     s = [0.0] * STATE.size
     step.init_state(s, c, 1.0, 0.0, 0.0, 0.0)
@@ -159,7 +159,7 @@ def test_bias_prediction_grows_and_caps_the_variances():
     cap = c[C.bias_sigma_init] ** 2
     s[S.p:S.p + 6] = [cap - 0.5 * c[C.bias_q], 0.0, 0.0, cap, 0.0, 0.0]
     bias.predict(s, c)
-    assert s[S.p] == s[S.p + 3] == cap and s[S.p + 5] == c[C.bias_q]
+    assert s[S.p + DIAG[0]] == s[S.p + DIAG[1]] == cap and s[S.p + DIAG[2]] == c[C.bias_q]
 
 
 # --- inclination ---------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs import open_log
 from imutrack.orientation.fusion import fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg

@@ -12,9 +12,19 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from imutrack.orientation.fusion import FusionParams, fuse
 from imutrack.orientation.metrics import error_angles
-from imutrack.simulator import AttachedMagnet, Bursts, FieldAnomaly, ImuSpec, SimulatedImu, SmoothRandom, Tapping, Vibration
+from imutrack.simulator import (
+    AttachedMagnet,
+    Bursts,
+    FieldAnomaly,
+    ImuSpec,
+    SimulatedImu,
+    SmoothRandom,
+    Tapping,
+    Vibration,
+)
 
 #: The simulated magnetometer has no latency: none is compensated.
 PARAMS = FusionParams(mag_delay=0.0)
@@ -29,20 +39,20 @@ def rms(x) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 
 
-def run(disturbances=(), duration=150.0, seed=1, profile=None, spec=ImuSpec(), params=PARAMS, mode="marg"):
-    imu = SimulatedImu(profile or SmoothRandom(seed=seed), rate_hz=RATE, spec=spec, seed=seed,
+def run(disturbances=(), duration=150.0, seed=1, profile=None, spec=None, params=PARAMS, mode="marg"):
+    imu = SimulatedImu(profile or SmoothRandom(seed=seed), rate_hz=RATE, spec=spec or ImuSpec(), seed=seed,
                        disturbances=disturbances)
     batch, truth = imu.generate(duration)
     result = fuse(batch, params, mode=mode)
     return batch.t, result, error_angles(result.q, truth.q), truth
 
 
-def raw_heading_error(t, q, offset, spec=ImuSpec()):
+def raw_heading_error(t, q, offset):
     """deg: how far the horizontal part of (earth field + offset), taken with the true
     orientation q, points from the earth field's: the heading error of the raw readings."""
     from imutrack.orientation import quaternion as quat
 
-    field = spec.earth_field + quat.rotate(q, np.tile(offset, (len(t), 1)))
+    field = ImuSpec().earth_field + quat.rotate(q, np.tile(offset, (len(t), 1)))
     return deg(np.abs(np.arctan2(field[:, 0], field[:, 1])))
 
 
@@ -133,7 +143,8 @@ def test_tapping_leaves_inclination_and_bias_bounded(tapping, clean):
     assert deg(np.max(np.abs(r.bias[-1] - truth.gyro_bias[-1]))) < 0.2
 
 
-@pytest.mark.parametrize("vibration", [Vibration(150.0, 3.0, 0.2), Vibration(80.0, 8.0, 1.0), Vibration(30.0, 5.0, 0.5)])
+@pytest.mark.parametrize("vibration", [Vibration(150.0, 3.0, 0.2), Vibration(80.0, 8.0, 1.0),
+                                       Vibration(30.0, 5.0, 0.5)])
 def test_vibration_leaves_inclination_and_bias_bounded(vibration, clean):
     t, r, e, truth = run((vibration,))
     incl = deg(e.inclination[t > 20])

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import fuse
+from imutrack.orientation.fusion.layout import DIAG
 from imutrack.orientation.fusion.offline import rts_bias, rts_heading, zero_phase
 from imutrack.orientation.metrics import error_angles
 from imutrack.orientation.sample import SampleBatch
@@ -82,7 +84,7 @@ def test_rts_bias_is_the_batch_least_squares_solution():
     map_estimate = np.linalg.lstsq(a, np.array(targets) * np.array(weights), rcond=None)[0].reshape(n, 3)
     b_s, p_s = rts_bias(b_f, p_f, p_p, corrected)
     np.testing.assert_allclose(b_s, map_estimate, atol=1e-6)
-    assert np.all(p_s[:, [0, 3, 5]] <= p_f[:, [0, 3, 5]] + 1e-15)  # the future only adds information
+    assert np.all(p_s[:, list(DIAG)] <= p_f[:, list(DIAG)] + 1e-15)  # the future only adds information
     np.testing.assert_allclose(b_s[-1], b_f[-1])
 
 

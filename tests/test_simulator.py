@@ -13,25 +13,26 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
 from imutrack.orientation import integrate_gyro
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator import (
     PROFILES,
     AttachedMagnet,
     Bursts,
-    FieldAnomaly,
-    Tapping,
-    Vibration,
     Coning,
     ConstantRate,
+    FieldAnomaly,
     ImuSpec,
     SimulatedImu,
     Sinusoid,
     SmoothRandom,
     Static,
+    Tapping,
+    Vibration,
     make_profile,
 )
-from scipy.spatial.transform import Rotation
 
 RATE = 200.0
 G = 9.80665
@@ -395,7 +396,8 @@ def test_attached_magnet_adds_its_offset_in_the_sensor_frame():
     p = make_profile("random", seed=2)
     offset = (10.0, -20.0, 30.0)
     base, _ = SimulatedImu(p, spec=ImuSpec.ideal()).generate(10.0)
-    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(AttachedMagnet(offset, 3.0, 6.0, ramp_s=0.0),)).generate(10.0)
+    magnet = AttachedMagnet(offset, 3.0, 6.0, ramp_s=0.0)
+    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(magnet,)).generate(10.0)
     on = (base.t >= 3.0) & (base.t < 6.0)
     np.testing.assert_allclose((batch.mag - base.mag)[on], np.tile(offset, (on.sum(), 1)), atol=1e-12)
     np.testing.assert_array_equal(batch.mag[~on], base.mag[~on])
@@ -406,7 +408,8 @@ def test_field_anomaly_is_fixed_in_the_earth_frame_and_ramps():
     p = make_profile("random", seed=2)
     field = (15.0, 0.0, -5.0)
     base, truth = SimulatedImu(p, spec=ImuSpec.ideal()).generate(10.0)
-    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(FieldAnomaly(field, 3.0, 7.0, ramp_s=1.0),)).generate(10.0)
+    anomaly = FieldAnomaly(field, 3.0, 7.0, ramp_s=1.0)
+    batch, _ = SimulatedImu(p, spec=ImuSpec.ideal(), disturbances=(anomaly,)).generate(10.0)
     extra = quat.rotate(truth.q, batch.mag - base.mag)  # back in ENU
     full = (base.t >= 4.0) & (base.t < 6.0)
     np.testing.assert_allclose(extra[full], np.tile(field, (full.sum(), 1)), atol=1e-12)

@@ -8,10 +8,10 @@ import numpy as np
 
 from .. import quaternion as quat
 from .kernel import run_online
-from .step import counts
 from .modes import FRAMES, mode_flags, resolved_mode
 from .offline import run_offline
 from .params import FusionParams
+from .step import counts
 
 __all__ = ["FusionResult", "fuse"]
 

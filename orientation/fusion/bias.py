@@ -27,7 +27,7 @@ import math
 
 from .._jit import jitable
 from .kalman import update_row
-from .layout import C, S
+from .layout import DIAG, C, S
 
 __all__ = ["predict", "update_direct", "update_rows", "clip", "store_sigma", "save_prior"]
 
@@ -37,9 +37,8 @@ def predict(s, c):
     """P <- P + q I, each variance capped at sigma_init^2 (q = c[bias_q], per correction)."""
     q = c[C.bias_q]
     cap = c[C.bias_sigma_init] * c[C.bias_sigma_init]
-    s[S.p] = min(s[S.p] + q, cap)
-    s[S.p + 3] = min(s[S.p + 3] + q, cap)
-    s[S.p + 5] = min(s[S.p + 5] + q, cap)
+    for d in DIAG:
+        s[S.p + d] = min(s[S.p + d] + q, cap)
 
 
 @jitable
@@ -75,6 +74,5 @@ def clip(s, c):
 @jitable
 def store_sigma(s):
     """sigma = sqrt of the diagonal of P (the per-sample output)."""
-    s[S.sigma] = math.sqrt(max(s[S.p], 0.0))
-    s[S.sigma + 1] = math.sqrt(max(s[S.p + 3], 0.0))
-    s[S.sigma + 2] = math.sqrt(max(s[S.p + 5], 0.0))
+    for k, d in enumerate(DIAG):
+        s[S.sigma + k] = math.sqrt(max(s[S.p + d], 0.0))

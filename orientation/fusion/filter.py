@@ -7,12 +7,11 @@ floats; no numpy is used per sample. See step.py for the equations.
 from __future__ import annotations
 
 import math
-
 from typing import TypedDict
 
 from . import step as _step
 from .coefficients import coefficients
-from .layout import STATE, S
+from .layout import DIAG, STATE, S
 from .modes import FRAMES, mode_flags, resolved_mode
 from .params import FusionParams
 from .scalar import qmul
@@ -167,8 +166,9 @@ class FusionFilter:
             rest=s[S.rest] > 0.0,
             mag_disturbed=s[S.mag_disturbed] > 0.0,
             mag_offset=(s[S.offset], s[S.offset + 1], s[S.offset + 2]),
-            mag_offset_sigma=(math.sqrt(max(s[S.offset_p], 0.0)), math.sqrt(max(s[S.offset_p + 3], 0.0)),
-                              math.sqrt(max(s[S.offset_p + 5], 0.0))),
+            mag_offset_sigma=(math.sqrt(max(s[S.offset_p + DIAG[0]], 0.0)),
+                              math.sqrt(max(s[S.offset_p + DIAG[1]], 0.0)),
+                              math.sqrt(max(s[S.offset_p + DIAG[2]], 0.0))),
             heading_weight=s[S.heading_weight],
             acc_rejected=s[S.acc_rejected] > 0.0,
             counts=_step.counts(s),

@@ -7,7 +7,8 @@ delta's relative variance p (1/s) grows per correction by T / tau_mag^2 (the gyr
 drifts slowly) plus T (s_g |w|)^2 (B_h / sigma_f)^2: a gyro scale-factor uncertainty s_g
 turns the heading at s_g |w| while the sensor turns at |w|, relative to the heading noise
 sigma_f / B_h of an undisturbed reading (B_h the horizontal field). So a still sensor keeps
-its heading on the gyro for long, and a fast-turning one follows the field. A measurement standing for w seconds, weighted by the field model's trust
+its heading on the gyro for long, and a fast-turning one follows the field. A measurement
+standing for w seconds, weighted by the field model's trust
 (magnetic.py: weight in [0, 1]), updates
 
     k = p w' / (1 + p w'),  w' = weight * w,   e = wrap(target - delta),

@@ -1,7 +1,7 @@
 """The one Kalman measurement update of the filter's 3-vector states (gyro bias, offset).
 
-A 3-vector x at s[i..i+2] with covariance P (symmetric, stored as its upper triangle xx, xy,
-xz, yy, yz, zz at s[j..j+5]) and a scalar measurement y = h.x + v, v ~ N(0, r):
+A 3-vector x at s[i..i+2] with covariance P (symmetric, stored as its upper triangle in
+layout.SYM3's order xx, xy, xz, yy, yz, zz at s[j..j+5]) and a scalar measurement y = h.x + v, v ~ N(0, r):
 
     u = P h,  S = h.u + r,  K = u / S,  x <- x + K e,  P <- P - K u'      (e = y - h.x)
 

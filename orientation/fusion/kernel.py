@@ -59,7 +59,8 @@ class _Column(list):
 
 def run_batch(s: np.ndarray, c: np.ndarray, t, gyr, acc, mag, given=None, record: bool = False):
     """Run rows of (t (N,), gyr, acc, mag (N, 3), NaN = missing) from state s (updated in
-    place) with coefficients c; given (N, len(GIVEN)): per row the bias and q_a, used where c sets given_bias / given_inclination. Returns q (N, 4), bias (N, 3), bias_sigma (N, 3),
+    place) with coefficients c; given (N, len(GIVEN)): per row the bias and q_a, used where
+    c sets given_bias / given_inclination. Returns q (N, 4), bias (N, 3), bias_sigma (N, 3),
     flags (3, N) bool (see step.run) and the record (N, len(RECORD)) (empty unless record)."""
     n = len(t)
     if given is None:
@@ -82,7 +83,8 @@ def run_online(t, gyr, acc, mag, params, mode: str, q0=None, given=None, given_i
                record=False):
     """One causal pass over arrays (acc/mag (N, 3) with NaN rows, never None).
 
-    given (N, len(GIVEN)): per row the gyro bias (rad/s) to use instead of estimating it and, with given_inclination, q_a (for the smoother's passes).
+    given (N, len(GIVEN)): per row the gyro bias (rad/s) to use instead of estimating it
+    and, with given_inclination, q_a (for the smoother's passes).
     Returns (q, bias, bias_sigma, flags, record, final state array)."""
     c = np.array(coefficients(params, mode))
     if given is not None:

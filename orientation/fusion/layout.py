@@ -18,12 +18,15 @@ FusionState.
 from __future__ import annotations
 
 from collections import namedtuple
+from typing import Any
 
-__all__ = ["Layout", "STATE", "COEF", "RECORD", "GIVEN", "S", "C", "R", "G", "COUNTERS", "lowpass"]
+__all__ = ["Layout", "STATE", "COEF", "RECORD", "GIVEN", "S", "C", "R", "G", "COUNTERS", "DIAG", "SYM3", "lowpass"]
 
 XYZ = ("x", "y", "z")
 WXYZ = ("w", "x", "y", "z")
 SYM3 = ("xx", "xy", "xz", "yy", "yz", "zz")  # upper triangle of a symmetric 3x3 matrix
+#: Where the diagonal (xx, yy, zz) sits in a SYM3 field.
+DIAG = tuple(SYM3.index(name) for name in ("xx", "yy", "zz"))
 
 
 def lowpass(channels) -> tuple[str, ...]:
@@ -49,7 +52,10 @@ class Layout:
             offsets[name] = len(names)
             names.extend(f"{name}_{suffix}" for suffix in components) if components else names.append(name)
             self.meaning[name] = meaning
-        self.offsets = namedtuple(typename, offsets)(**offsets)
+        # Any: the fields are made from the declarations at import, so a type checker cannot
+        # list them (a misspelt one is an AttributeError where it is used; for the kernel,
+        # when it compiles).
+        self.offsets: Any = namedtuple(typename, offsets)(**offsets)
         self.names = tuple(names)
         self.size = len(names)
 

@@ -45,7 +45,7 @@ import math
 
 from .._jit import jitable
 from .kalman import quadratic, update_row
-from .layout import C, S
+from .layout import DIAG, C, S
 from .scalar import MAG_LIMIT, plausible3, qrot
 
 __all__ = ["accept", "accumulate", "start", "correct"]
@@ -107,9 +107,9 @@ def start(s, c, ix, iy, iz):
 
 @jitable
 def _widen(s, i, v):
-    s[i] += v
-    s[i + 3] += v
-    s[i + 5] += v
+    """Add v to the diagonal of the SYM3 matrix at s[i..i+5]."""
+    for d in DIAG:
+        s[i + d] += v
 
 
 @jitable
@@ -121,7 +121,8 @@ def _copy(s, dst, src, n):
 @jitable
 def correct(s, c, T, rate, r0x, r0y, r0z, r1x, r1y, r1z, r2x, r2y, r2z):
     """The field model at the end of a block of T seconds (R6 rows r0, r1, r2: sensor ->
-    E6; rate: the block's rms turn rate, rad/s). Returns (ok, m6x, m6y, weight, w): ok False without a usable mean; (m6x, m6y) the
+    E6; rate: the block's rms turn rate, rad/s). Returns (ok, m6x, m6y, weight, w): ok
+    False without a usable mean; (m6x, m6y) the
     horizontal field in E6; weight the trust in [0, 1]; w the time it stands for (s)."""
     s[S.mag_gap] += T
     n = s[S.mag_count]

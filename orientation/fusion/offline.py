@@ -36,7 +36,7 @@ import numpy as np
 from .. import _jit
 from .. import quaternion as quat
 from .kernel import run_online
-from .layout import GIVEN, G, R
+from .layout import DIAG, GIVEN, G, R
 from .lowpass import butterworth, butterworth_design, butterworth_settle
 from .scalar import wrap
 
@@ -195,7 +195,7 @@ def run_offline(t, gyr, acc, mag, params, mode, q0=None):
     if mode == "gyro" or len(t) < 2:
         return q_1, b_f, sigma_1, flags_1, s_1
     bias, p_s = rts_bias(b_f, rec_1[:, R.p:R.p + 6], rec_1[:, R.p_prior:R.p_prior + 6], rec_1[:, R.corrected])
-    sigma = np.sqrt(np.maximum(p_s[:, [0, 3, 5]], 0.0))
+    sigma = np.sqrt(np.maximum(p_s[:, list(DIAG)], 0.0))
     given = np.zeros((len(t), len(GIVEN)))
     given[:, G.b:G.b + 3] = bias
     q_2, _, _, flags_2, rec_2, s_2 = run_online(t, gyr, acc, mag, params, mode, q0, given=given, record=True)

@@ -33,7 +33,7 @@ from .._jit import jitable
 from ..integrate import exp_step
 from . import bias, heading, inclination, magnetic, rest
 from .coefficients import DT_TOLERANCE, refresh
-from .layout import COUNTERS, C, G, R, S, STATE
+from .layout import COUNTERS, DIAG, STATE, C, G, R, S
 from .scalar import GYR_LIMIT, plausible3, qmul, store_unit_q
 
 __all__ = ["step", "output", "init_state", "counts", "run", "correct"]
@@ -54,15 +54,10 @@ def init_state(s, c, w, x, y, z):
     s[S.qa] = 1.0
     s[S.delta_half] = 1.0
     heading.restart(s)
-    v = c[C.bias_sigma_init] * c[C.bias_sigma_init]
-    s[S.p] = v
-    s[S.p + 3] = v
-    s[S.p + 5] = v
+    for d in DIAG:
+        s[S.p + d] = c[C.bias_sigma_init] * c[C.bias_sigma_init]
+        s[S.offset_p + d] = c[C.offset_sigma_init] * c[C.offset_sigma_init]
     bias.store_sigma(s)
-    v = c[C.offset_sigma_init] * c[C.offset_sigma_init]
-    s[S.offset_p] = v
-    s[S.offset_p + 3] = v
-    s[S.offset_p + 5] = v
 
 
 @jitable
@@ -191,7 +186,8 @@ def run(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out, re
     """Batch loop: step through rows k of t (N,), gyr/acc/mag (N, 3) (NaN = missing),
     writing q_out (N, 4), bias_out (N, 3) rad/s, sigma_out (N, 3) rad/s and flags_out
     (3, N) bool = (rest, mag_disturbed, acc_rejected). dt of row 0 is 0 (initialisation).
-    With c[given_bias] (offline passes) row k of given (layout.GIVEN) supplies the bias, with c[given_inclination] q_a. record: (N, len(RECORD)) rows for the
+    With c[given_bias] (offline passes) row k of given (layout.GIVEN) supplies the bias,
+    with c[given_inclination] q_a. record: (N, len(RECORD)) rows for the
     smoother, or (0, len(RECORD)) for none."""
     n = t.shape[0]
     given_bias = c[C.given_bias] > 0.0
