@@ -4,14 +4,16 @@ Sample k is delivered at wall time start + (t_k - t_0) / speed on ``clock`` (tim
 by default); ``speed="max"`` never sleeps. Sleeps are cut into slices of at most
 ``max_sleep_s`` so that ``stop`` is honoured promptly.
 
-Timestamp faults in the file are found once, up front (vectorised), and counted in
-``status()["faults"]``: a sample whose time repeats the latest earlier time (``repeats``) or
-is before it (``backward``) is dropped, so no zero or negative dt reaches the estimator;
-a step longer than ``gap_factor`` median periods (``gaps``) is passed on but counted; a row
-with a non-finite time or gyro (``invalid``) is dropped. With ``loop=True`` playback
-rewinds at the end, and the times of pass n are offset by n * (duration + one period) so
-they keep increasing. A sample the sink refuses (the estimator's buffer is full) is
-offered again after ``RETRY_S``, counted in ``status()["waits"]``: a file loses nothing.
+Timestamp faults in the file are found once, up front (vectorised, with
+``orientation.timebase.classify_times``), and counted by kind in ``status()["time"]``: a
+sample whose time repeats the latest earlier time (``repeat``) or is before it
+(``backward``) is dropped, so no zero or negative dt reaches the estimator; a step longer
+than ``gap_factor`` median periods (``gap``) is passed on but counted; a row with a
+non-finite time or gyro (``invalid``) is dropped; a file has no ``jump`` (its clock is its
+own). With ``loop=True`` playback rewinds at the end, and the times of pass n are offset
+by n * (duration + one period) so they keep increasing. A sample the sink refuses (the
+estimator's buffer is full) is offered again after ``RETRY_S``, counted in
+``status()["waits"]``: a file loses nothing. ``open_url`` opens a ``replay:`` URL.
 """
 
 from __future__ import annotations
@@ -20,34 +22,35 @@ import threading
 import time
 from pathlib import Path
 from typing import Callable
-from urllib.parse import parse_qsl, unquote
 
 import numpy as np
-
 from imutrack.orientation.sample import Sample, Vec3
+from imutrack.orientation.timebase import Step, classify_times, fault_counts
 
-from .logs import Recording, open_log
+from .logs import READERS, Recording, open_log
 from .logs.merge import median_period
+from .protocols import PROTOCOLS
 from .source import Sink, Source
+from .url import BOOLEAN, Choice, Number, Option, SourceUrl
 
-__all__ = ["ReplaySource", "parse_replay_url"]
+__all__ = ["ReplaySource", "URL_OPTIONS", "open_url"]
 
 
-def _timeline(t: np.ndarray, gyr: np.ndarray, gap_factor: float) -> tuple[np.ndarray, dict]:
-    """Indices of the rows to deliver, and the fault counts."""
-    finite = np.isfinite(t) & np.isfinite(gyr).all(axis=1)
-    rows = np.flatnonzero(finite)
-    tv = t[rows]
-    latest_before = np.concatenate(([-np.inf], np.maximum.accumulate(tv)[:-1])) if len(tv) else tv
-    keep = tv > latest_before
-    repeats = int(np.count_nonzero(tv == latest_before))
-    backward = int(np.count_nonzero(tv < latest_before))
-    rows = rows[keep]
-    dt = np.diff(t[rows])
-    period = float(np.median(dt)) if dt.size else 0.0
-    gaps = int(np.count_nonzero(dt > gap_factor * period)) if dt.size else 0
-    faults = {"repeats": repeats, "backward": backward, "gaps": gaps, "invalid": int(np.count_nonzero(~finite))}
-    return rows, faults
+def _timeline(t: np.ndarray, gyr: np.ndarray, gap_factor: float) -> tuple[np.ndarray, dict, float]:
+    """Indices of the rows to deliver, the timestamp fault counts (orientation.timebase kinds),
+    and the median period of those rows (s; NaN with fewer than two).
+
+    A row without a finite gyro is invalid like one without a finite time; repeats and
+    backward steps (against the latest earlier time) are dropped; a gap is a step longer than
+    ``gap_factor`` median periods.
+    """
+    t = np.where(np.isfinite(gyr).all(axis=1), t, np.nan)
+    kinds = classify_times(t)
+    rows = np.flatnonzero(kinds == Step.OK)
+    period = median_period(t[rows])
+    if period > 0:
+        kinds = classify_times(t, gap_s=gap_factor * period)
+    return rows, fault_counts(np.bincount(kinds, minlength=len(Step))), period
 
 
 class ReplaySource(Source):
@@ -89,13 +92,12 @@ class ReplaySource(Source):
         self._sleep = sleep
         self._max_sleep = float(max_sleep_s)
         batch = self.recording.batch
-        self._rows, self.faults = _timeline(batch.t, batch.gyr, gap_factor)
+        self._rows, self.faults, period = _timeline(batch.t, batch.gyr, gap_factor)
         t = batch.t[self._rows]
         self._t = t.tolist()
         self._gyr = batch.gyr[self._rows].tolist()
         self._acc = None if batch.acc is None else batch.acc[self._rows].tolist()
         self._mag = None if batch.mag is None else batch.mag[self._rows].tolist()
-        period = median_period(t)
         if not period > 0:  # fewer than two distinct times: one nominal period, else 1 s
             rate = self.recording.metadata.get("rate_hz")
             period = 1.0 / rate if rate else 1.0
@@ -188,59 +190,31 @@ class ReplaySource(Source):
             "loops": self.loops,
             "delivered": self.delivered,
             "waits": self.waits,
-            "faults": dict(self.faults),
+            "time": {**self.faults, "period_s": self.period},
             "skipped_rows": meta.get("skipped_rows", 0),
             "ended": self._ended,
         }
 
 
-_TRUE = {"1", "true", "yes", "on"}
-_FALSE = {"0", "false", "no", "off"}
+#: The options of ``replay:`` URLs (see ``open_url``).
+URL_OPTIONS = (
+    Option("speed", Number(above=0.0, words=("max",))),
+    Option("loop", BOOLEAN),
+    Option("format", Choice(READERS)),
+    Option("sort", BOOLEAN),
+    Option("protocol", Choice(PROTOCOLS)),
+    Option("rate", Number(above=0.0), keyword="rate_hz"),
+)
 
 
-def parse_replay_url(url: str) -> dict:
-    """``replay:FILE?speed=2&loop=true&format=euroc&sort=true`` -> ReplaySource keyword arguments.
+def open_url(url: SourceUrl) -> ReplaySource:
+    """``replay:FILE?speed=2&loop=true&format=euroc&sort=true`` as a ReplaySource.
 
-    A raw serial capture replays through its protocol's parser:
-    ``replay:capture.bin?protocol=witmotion&rate=200`` (rate: Hz, for protocols without a clock).
-
-    Returns {"path_or_recording": FILE, ...}; FILE is percent-decoded. ``speed`` is a positive
-    number or "max"; ``loop``/``sort`` are booleans (true/false/1/0/yes/no/on/off). Anything
-    else raises ValueError with the offending part.
+    FILE (percent-decoded) is any log ``open_log`` reads; ``speed`` a number > 0 or ``max``;
+    ``loop``, ``sort`` booleans; ``format`` a log format (default: recognised from the
+    content). A raw serial capture replays through its protocol's parser:
+    ``replay:capture.bin?protocol=witmotion&rate=200`` (rate: Hz, for protocols without a
+    clock). A log that cannot be read raises LogFormatError.
     """
-    if not url.startswith("replay:"):
-        raise ValueError(f"not a replay URL (must start with 'replay:'): {url!r}")
-    rest = url[len("replay:"):]
-    if rest.startswith("//"):
-        rest = rest[2:]
-    path, _, query = rest.partition("?")
-    if not path:
-        raise ValueError(f"replay URL names no file: {url!r}")
-    kwargs: dict = {"path_or_recording": unquote(path)}
-    for key, value in parse_qsl(query, keep_blank_values=True, strict_parsing=False):
-        v = value.strip().lower()
-        if key == "speed":
-            if v == "max":
-                kwargs["speed"] = "max"
-                continue
-            try:
-                speed = float(v)
-            except ValueError:
-                raise ValueError(f"replay speed must be a positive number or 'max', got {value!r}") from None
-            if not (np.isfinite(speed) and speed > 0):
-                raise ValueError(f"replay speed must be a positive number or 'max', got {value!r}")
-            kwargs["speed"] = speed
-        elif key in ("loop", "sort"):
-            if v not in _TRUE | _FALSE:
-                raise ValueError(f"replay {key} must be true or false, got {value!r}")
-            kwargs[key] = v in _TRUE
-        elif key in ("format", "protocol"):
-            kwargs[key] = value
-        elif key == "rate":
-            try:
-                kwargs["rate_hz"] = float(value)
-            except ValueError:
-                raise ValueError(f"replay rate must be a number (Hz), got {value!r}") from None
-        else:
-            raise ValueError(f"unknown replay URL option {key!r} (known: speed, loop, format, sort, protocol, rate)")
-    return kwargs
+    path = url.require_target("names no file, e.g. replay:session.csv")
+    return ReplaySource(path, **url.options(URL_OPTIONS))

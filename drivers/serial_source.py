@@ -22,6 +22,10 @@ port in its ``run`` thread:
   backoff from ``BACKOFF_MIN`` to ``BACKOFF_MAX`` seconds, on the same path (use a
   ``/dev/serial/by-id/...`` name: it survives re-enumeration). After a reopen the
   parser drops its partial record and the time guard rebases.
+
+Connection state, reconnect counters, the measured rate and liveness are kept by
+``drivers.live`` (``status()`` reports them under the names every live source uses).
+``open_url`` opens a ``serial://`` URL (``imutrack.drivers.open_source``).
 """
 
 from __future__ import annotations
@@ -32,16 +36,16 @@ import time
 from typing import Callable
 
 import serial
-
 from imutrack.errors import PortOpenError
 from imutrack.orientation.sample import Sample
 
-from .backoff import Backoff
-from .protocols import make_parser
+from .live import Link, SampleFlow, live_status
+from .protocols import PROTOCOLS, make_parser
 from .source import Sink, Source
 from .timestamps import HostClock, TimeGuard
+from .url import TEXT, Choice, Number, Option, SourceUrl
 
-__all__ = ["SerialSource", "open_port", "PARITIES"]
+__all__ = ["SerialSource", "open_port", "open_url", "PARITIES", "URL_OPTIONS"]
 
 PARITIES = {"N": serial.PARITY_NONE, "E": serial.PARITY_EVEN, "O": serial.PARITY_ODD,
             "M": serial.PARITY_MARK, "S": serial.PARITY_SPACE}
@@ -102,19 +106,9 @@ class SerialSource(Source):
         self._clock = HostClock(rate_hz)
         self._guard = TimeGuard(nominal_period=None if rate_hz is None else 1.0 / rate_hz)
         self._port: serial.Serial | None = None
-        self._seen: set[str] = set()
-        self.connected = False
-        self.samples = 0
-        self.drops = 0
-        self.open_attempts = 0
-        self.reconnects = 0
-        self.reconnect_attempts = 0
-        self.last_error: str | None = None
-        self._lost = False  # the port has been open and was lost since
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
+        self.flow = SampleFlow(self.LIVE_WINDOW)
         self._last_bytes_at: float | None = None
-        self._last_sample_at: float | None = None
-        self._rate_mark: tuple[float, int] | None = None  # (host time, samples) of the last rate update
-        self.rate_hz = 0.0
         #: Called with every chunk of bytes as read, before parsing (``imutrack record --raw``).
         self.raw_sink: Callable[[bytes], object] | None = None
 
@@ -125,21 +119,18 @@ class SerialSource(Source):
     @property
     def sensors(self) -> frozenset[str]:
         """Sensors seen in the samples so far, or what the protocol is configured for before any."""
-        return frozenset(self._seen) if self._seen else self._parser.sensors
+        return frozenset(self.flow.seen) if self.flow.seen else self._parser.sensors
 
     @property
     def nominal_rate_hz(self) -> float | None:
         return self._rate_hz
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
-        backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
         try:
             while not stop.is_set():
-                if self._port is None:
-                    if not self._open():
-                        backoff.wait(stop)
-                        continue
-                    backoff.reset()
+                if self._port is None and not self._open():
+                    self.link.wait(stop)
+                    continue
                 try:
                     port = self._port
                     data = port.read(min(max(port.in_waiting, 1), self.READ_SIZE))
@@ -154,53 +145,39 @@ class SerialSource(Source):
             self._close()
 
     def status(self) -> dict:
-        now = time.monotonic()
-        live = self.connected and self._last_sample_at is not None and now - self._last_sample_at < self.LIVE_WINDOW
         parser_stats = self._parser.stats()
         return {
-            "live": live,
-            "connected": self.connected,
+            **live_status(self.flow, self.link),
             "port": self.path,
             "baud": self.baud,
             "protocol": parser_stats.get("detected", self.protocol) or None,
-            "rate_hz": self.rate_hz if live else 0.0,
-            "samples": self.samples,
             "frames_good": parser_stats["frames_good"],
             "frames_bad": parser_stats["frames_bad"],
-            "drops": self.drops,
-            "reconnects": self.reconnects,
-            "reconnect_attempts": self.reconnect_attempts,
-            "last_error": self.last_error,
             "parser": parser_stats,
             "time": self._guard.stats(),
         }
 
     # -- port handling -------------------------------------------------------------------
     def _open(self) -> bool:
-        if self.open_attempts:
-            self.reconnect_attempts += 1
-        self.open_attempts += 1
+        self.link.attempt()
         try:
             self._port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
         except PortOpenError as exc:
-            self.last_error = str(exc)
+            self.link.fail(str(exc))
             return False
-        if self._lost:
-            self.reconnects += 1
+        if self.link.up():  # a reopen after a loss: start the stream afresh
             self._parser.reset()
             self._clock.reset()
             self._guard.rebase_next()
-        self.connected = True
         return True
 
     def _lose(self, exc: Exception) -> None:
-        self.last_error = f"{self.path} lost: {exc}"
-        self._lost = True
+        self.link.fail(f"{self.path} lost: {exc}")
         self._close()
 
     def _close(self) -> None:
         port, self._port = self._port, None
-        self.connected = False
+        self.link.down()
         if port is not None:
             try:
                 port.close()
@@ -220,25 +197,44 @@ class SerialSource(Source):
         else:
             times = self._clock.stamp(len(samples), t_host)
         guard = self._guard
-        seen = self._seen
+        deliver = self.flow.deliver
         for s, t in zip(samples, times):
             t = guard.check(t)
             if t is None:
                 continue
             if t != s.t:
                 s = Sample(t, s.gyr, s.acc, s.mag)
-            if s.acc is not None:
-                seen.add("acc")
-            if s.mag is not None:
-                seen.add("mag")
-            seen.add("gyr")
-            self.samples += 1
-            if not sink(s):
-                self.drops += 1
-        self._last_sample_at = t_host
-        if self._rate_mark is None:
-            self._rate_mark = (t_host, self.samples)
-        mark_t, mark_n = self._rate_mark
-        if t_host - mark_t >= 1.0:
-            self.rate_hz = (self.samples - mark_n) / (t_host - mark_t)
-            self._rate_mark = (t_host, self.samples)
+            deliver(s, sink)
+        self.flow.tick(t_host)
+
+
+_PROTOCOL_OPTIONS = PROTOCOLS["auto"].options  # every option of any protocol
+
+#: The options of ``serial://`` URLs (see ``open_url``): the port's, then the protocols'.
+URL_OPTIONS = (
+    Option("baud", Number(at_least=1, integer=True)),
+    Option("parity", Choice(PARITIES, aliases={"none": "N", "even": "E", "odd": "O", "mark": "M", "space": "S"})),
+    Option("protocol", Choice(PROTOCOLS)),
+    Option("rate", Number(above=0.0), keyword="rate_hz"),
+    *(Option(name, TEXT) for name in _PROTOCOL_OPTIONS),
+)
+
+
+def open_url(url: SourceUrl) -> SerialSource:
+    """``serial:///dev/ttyUSB0?baud=115200&parity=N&protocol=auto&rate=200&mag_scale=0.15``.
+
+    The target is the port's path, percent-decoded (``serial:///dev/serial/by-id/usb-...``,
+    ``serial://COM3``). ``baud`` an integer >= 1 (default 115200); ``parity`` N, E, O, M, S or
+    none/even/odd/mark/space; ``protocol`` a name of ``drivers.protocols.PROTOCOLS`` (default
+    auto); ``rate`` the nominal sample rate, Hz (the host clock of protocols without device
+    time). Any option of a protocol (``mag_scale``, ``columns``, ...) goes to its parser, which
+    checks it: an option the chosen protocol does not take, or a bad value, is a SourceUrlError.
+    """
+    path = url.require_target("no port path, e.g. serial:///dev/ttyUSB0")
+    options = url.options(URL_OPTIONS)
+    protocol_options = {name: options.pop(name) for name in _PROTOCOL_OPTIONS if name in options}
+    try:
+        make_parser(options.get("protocol", "auto"), **protocol_options)
+    except (TypeError, ValueError) as exc:
+        raise url.error(str(exc)) from None
+    return SerialSource(path, **options, **protocol_options)

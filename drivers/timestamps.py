@@ -34,31 +34,38 @@ Three small pieces, used in this order by a serial source:
     forced strictly increasing (at least T/4 apart) so a refit never steps back.
 
 ``TimeGuard``
-    Last line before the integrator, for either kind of time: counts and repairs
-    what a stream does wrong, so that every dt handed on is positive and bounded.
+    Last line before the integrator, for either kind of time: classifies each time
+    against the previous one with ``orientation.timebase.classify_step`` (the one
+    vocabulary of timestamp faults) and repairs what a stream does wrong, so that every
+    dt handed on is positive and bounded:
 
-    * repeat (t equal to the previous one): sample dropped, ``repeats`` counted;
-    * backward jump (t smaller): ``backward`` counted, the stream is rebased;
-    * gap (dt > ``gap_factor`` x the typical period, a lost sample or more):
-      ``gaps`` counted and passed on (the time really elapsed);
-    * jump (dt > ``max_dt``, e.g. a reconnect or a device reset): ``jumps`` counted,
-      the stream is rebased.
+    * ``invalid`` (not finite) and ``repeat`` (t equal to the previous one): dropped;
+    * ``backward`` (t smaller) and ``jump`` (a step of more than ``max_dt`` either way,
+      e.g. a reconnect or a device reset): the stream is rebased;
+    * ``gap`` (dt > ``gap_factor`` x the typical period, a lost sample or more): passed
+      on (the time really elapsed).
 
-    Rebasing shifts all later times by a constant so that the offending sample lands
-    one typical period after the previous one: the integrator sees an ordinary step.
-    The typical period is an exponential moving average of the accepted dt that are
-    not gaps, seeded with the nominal period when the rate is known; three gaps in a
-    row restart it from the current step.
+    Each is counted by its kind (``stats()``). Rebasing shifts all later times by a
+    constant so that the offending sample lands one typical period after the previous
+    one: the integrator sees an ordinary step. The typical period is an exponential
+    moving average of the accepted dt that are not gaps, seeded with the nominal period
+    when the rate is known; three gaps in a row restart it from the current step.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
+
+from imutrack.orientation.timebase import Step, classify_step, fault_counts
 
 __all__ = ["CounterUnwrapper", "HostClock", "TimeGuard", "DEFAULT_PERIOD"]
 
 #: Period (s) assumed for a stream whose rate is neither given nor measured yet.
 DEFAULT_PERIOD = 0.01
+
+_INF = math.inf
+_OK, _INVALID, _REPEAT, _BACKWARD, _GAP, _JUMP = Step  # plain globals for the per-sample path
 
 
 class CounterUnwrapper:
@@ -158,10 +165,7 @@ class TimeGuard:
             raise ValueError(f"max_dt must be positive, got {max_dt!r}")
         self.max_dt = max_dt
         self.gap_factor = gap_factor
-        self.repeats = 0
-        self.backward = 0
-        self.gaps = 0
-        self.jumps = 0
+        self.faults = [0] * len(Step)  # per Step kind
         self.period: float | None = nominal_period
         self._gap_run = 0
         self._offset = 0.0
@@ -175,47 +179,34 @@ class TimeGuard:
     def check(self, t: float) -> float | None:
         """The safe time for raw time ``t`` (s), or None when the sample must be dropped."""
         last_in = self._last_in
-        if last_in is None:
-            if self._last_out is not None:  # resuming after rebase_next()
-                self._offset = self._last_out + (self.period or DEFAULT_PERIOD) - t
-            self._last_in = t
-            self._last_out = t + self._offset
-            return self._last_out
-        dt = t - last_in
-        if dt == 0.0:
-            self.repeats += 1
+        period = self.period
+        max_dt = self.max_dt
+        kind = classify_step(t, last_in, _INF if period is None else self.gap_factor * period, max_dt, max_dt)
+        if kind is _OK and last_in is not None:
+            dt = t - last_in
+            self.period = dt if period is None else period + 0.05 * (dt - period)
+            self._gap_run = 0
+        elif kind is _INVALID or kind is _REPEAT:
+            self.faults[kind] += 1
             return None
-        if dt < 0.0 or dt > self.max_dt:
-            if dt < 0.0:
-                self.backward += 1
-            else:
-                self.jumps += 1
-            self._offset = self._last_out + (self.period or DEFAULT_PERIOD) - t
-        else:
-            period = self.period
-            if period is None:
-                self.period = dt
-            elif dt > self.gap_factor * period:
-                self.gaps += 1
-                self._gap_run += 1
-                # Gaps in a row mean the period estimate itself is wrong (say, a first dt
-                # taken inside one USB batch): start it again from this step.
-                if self._gap_run >= self.GAP_RUN_RESET:
-                    self.period = dt
-                    self._gap_run = 0
-            else:
-                self.period = period + 0.05 * (dt - period)
+        elif last_in is None:
+            if self._last_out is not None:  # resuming after rebase_next()
+                self._offset = self._last_out + (period or DEFAULT_PERIOD) - t
+        elif kind is _BACKWARD or kind is _JUMP:
+            self.faults[kind] += 1
+            self._offset = self._last_out + (period or DEFAULT_PERIOD) - t
+        else:  # a gap
+            self.faults[kind] += 1
+            self._gap_run += 1
+            # Gaps in a row mean the period estimate itself is wrong (say, a first dt
+            # taken inside one USB batch): start it again from this step.
+            if self._gap_run >= self.GAP_RUN_RESET:
+                self.period = t - last_in
                 self._gap_run = 0
         self._last_in = t
         self._last_out = t + self._offset
         return self._last_out
 
     def stats(self) -> dict:
-        """Counters and the typical period (s) as a JSON-serialisable dict."""
-        return {
-            "repeats": self.repeats,
-            "backward": self.backward,
-            "gaps": self.gaps,
-            "jumps": self.jumps,
-            "period_s": self.period,
-        }
+        """Fault counts by kind (``orientation.timebase.FAULTS``) and the typical period (s)."""
+        return {**fault_counts(self.faults), "period_s": self.period}

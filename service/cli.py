@@ -5,8 +5,8 @@
     imutrack record    --source URL -o LOG.csv [--duration S] [--raw CAPTURE.bin]
     imutrack estimate  LOG -o OUT.csv [--mode auto] [--offline] [--compare] [--plot PNG]
 
-Source URLs are listed in service.sources. Errors are one line on stderr and exit
-status 2; a requested stop (Ctrl-C, SIGTERM) exits with status 0.
+Source URLs are opened by imutrack.drivers.open_source (README, "Sources"). Errors are one
+line on stderr and exit status 2; a requested stop (Ctrl-C, SIGTERM) exits with status 0.
 """
 
 from __future__ import annotations

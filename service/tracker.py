@@ -2,8 +2,9 @@
 
 Two threads: the source's reader (``Source.run``) puts samples into a SampleBuffer;
 the estimator thread drains it, turns timestamps into steps with a StepClock
-(repeats and backward jumps are dropped, gaps longer than the estimator's
-``max_dt`` are not integrated; each is counted), steps the estimator, and publishes
+(invalid, repeated and backward times are dropped; gaps longer than the estimator's
+``max_dt`` and clock jumps are not integrated; each is counted by its kind of
+orientation.timebase.FAULTS), steps the estimator, and publishes
 one OrientationState per drained batch. HTTP handlers only read the latest
 published state and the counters published with it.
 
@@ -184,12 +185,11 @@ class Tracker:
         source_status = self.source.status()
         age = None if self._last_sample_monotonic is None else time.monotonic() - self._last_sample_monotonic
         live = bool(source_status.get("live")) and age is not None and age < self.STALE_AFTER_S
-        clock = self.clock.counters()
+        time_faults = self.clock.counters()
         dropped = {
             "buffer_overflow": self.buffer.overflowed,
-            "repeated_time": clock["repeated"],
-            "backward_time": clock["backwards"],
-            "bad_time": clock["bad_time"],
+            # samples whose time is invalid, repeated or backward
+            "time_fault": time_faults["invalid"] + time_faults["repeat"] + time_faults["backward"],
         }
         return {
             "status": "ok" if live else "degraded",
@@ -205,7 +205,7 @@ class Tracker:
                 "dropped": dropped,
                 "dropped_total": sum(dropped.values()),
             },
-            # Used with dt = 0, not integrated over the jump:
-            "time_faults": {"gaps": clock["gaps"], "clock_resets": clock["clock_resets"]},
+            # By kind: invalid, repeat, backward (dropped); gap, jump (used with dt = 0, not integrated over)
+            "time_faults": time_faults,
             "last_sample_age_s": age,
         }

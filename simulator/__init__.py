@@ -2,7 +2,11 @@
 
 ``profiles`` gives deterministic motions (orientation and position as formulas in
 time); ``imu`` reads them through a noisy, seeded gyro/accelerometer/magnetometer.
+Importing the package registers the ``sim`` source scheme (``source.open_url``) with
+``imutrack.drivers.open_source``.
 """
+
+from imutrack.drivers import register_scheme
 
 from .imu import SENSORS, ImuSpec, SimulatedImu, Truth
 from .profiles import PROFILES, Coning, ConstantRate, Profile, Sinusoid, SmoothRandom, Static, make_profile
@@ -21,3 +25,5 @@ __all__ = [
     "SmoothRandom",
     "make_profile",
 ]
+
+register_scheme("sim", "imutrack.simulator.source:open_url")

@@ -4,7 +4,8 @@
 the sink when its timestamp comes due on the host's monotonic clock, so a service
 fed by it behaves as with a real device. The ground truth stays available through
 ``profile.orientation(t)`` for any sample time t (s, the simulator's clock, which
-starts at 0).
+starts at 0). ``open_url`` opens a ``sim`` URL (the simulator registers the scheme with
+``imutrack.drivers.register_scheme``).
 """
 
 from __future__ import annotations
@@ -14,12 +15,13 @@ import time
 from typing import Callable
 
 from imutrack.drivers.source import Sink, Source
+from imutrack.drivers.url import Number, Option, SourceUrl
 from imutrack.orientation.sample import Sample
 
 from .imu import ImuSpec, SimulatedImu
-from .profiles import Profile, make_profile
+from .profiles import PROFILES, Profile, make_profile
 
-__all__ = ["SimSource"]
+__all__ = ["SimSource", "URL_OPTIONS", "open_url"]
 
 
 class SimSource(Source):
@@ -105,3 +107,20 @@ class SimSource(Source):
             "delivered": self.delivered,
             "refused": self.refused,
         }
+
+
+#: The options of ``sim`` URLs (see ``open_url``).
+URL_OPTIONS = (
+    Option("rate", Number(above=0.0), keyword="rate_hz"),
+    Option("seed", Number(at_least=0, integer=True)),
+    Option("speed", Number(above=0.0)),
+)
+
+
+def open_url(url: SourceUrl) -> SimSource:
+    """``sim`` or ``sim:PROFILE?rate=200&seed=0&speed=1``: a profile of PROFILES (default random),
+    the sample rate (Hz), the seed of motion and noise, and the speed (times real time)."""
+    profile = url.target or "random"
+    if profile not in PROFILES:
+        raise url.error(f"unknown motion profile {profile!r}; known: {', '.join(PROFILES)}")
+    return SimSource(profile, **url.options(URL_OPTIONS))

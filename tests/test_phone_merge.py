@@ -6,7 +6,7 @@ import threading
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from imutrack.drivers.backoff import Backoff
+from imutrack.drivers.live import Backoff
 from imutrack.drivers.phone.merge import SensorMerger
 from imutrack.drivers.phone.stream import SampleStream, nanoseconds, real, vector3
 from imutrack.orientation.sample import Vec3
@@ -114,9 +114,9 @@ def test_stream_guards_time_and_counts_refusals():
     stream.restart()  # a reconnect: the next time is rebased after the previous one
     stream.event("gyr", 500.0, (0, 0, 0), lambda s: got.append(s) or True)
     assert [s.t for s in got] == pytest.approx([0.0, 0.01, 0.02])
-    assert stream.samples == 3 and stream.drops == 1 and stream.live()
+    assert stream.flow.samples == 3 and stream.flow.drops == 1 and stream.flow.live()
     stats = stream.stats()
-    assert stats["time"]["jumps"] == 0 and stats["merge"]["samples"] == 3
+    assert stats["time"]["jump"] == 0 and stats["merge"]["samples"] == 3
 
 
 def test_json_number_helpers():

@@ -194,7 +194,7 @@ def test_sessions_message_gaps_and_a_full_queue():
     status = source.status()
     assert status["missed_batches"] == 2 and status["sessions"] == 1 and status["refused_batches"] == 1
     t = [s.t for s in run.samples]
-    assert t[1] == pytest.approx(0.005) and t[2] > t[1] and status["time"]["jumps"] == 0
+    assert t[1] == pytest.approx(0.005) and t[2] > t[1] and status["time"]["jump"] == 0
 
 
 def test_concurrent_accepts_are_all_counted():

@@ -54,7 +54,7 @@ def test_the_phone_going_away_disconnects_retries_and_resumes(emulator):
         emulator.start()
         wait_for(lambda: len(run.samples) >= before + 100, "samples after the phone returned")
     status = source.status()
-    assert status["reconnects"] == 1 and status["time"]["jumps"] == 0
+    assert status["reconnects"] == 1 and status["time"]["jump"] == 0
     t = [s.t for s in run.samples]
     assert all(b > a for a, b in itertools.pairwise(t))  # the time guard rebased the reconnect
     assert t[before] - t[before - 1] < 0.1  # no gap of the outage in the delivered time

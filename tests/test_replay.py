@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import re
 import threading
 
 import numpy as np
 import pytest
+from imutrack.drivers import open_source
 from imutrack.drivers.logs import CsvLogWriter, Recording
-from imutrack.drivers.replay import ReplaySource, parse_replay_url
+from imutrack.drivers.replay import ReplaySource
 from imutrack.drivers.source import Source
+from imutrack.errors import LogFormatError, SourceUrlError
 from imutrack.orientation.sample import Sample, SampleBatch, Vec3
 
 
@@ -84,7 +87,7 @@ def test_timestamp_faults_are_counted_and_never_give_zero_or_negative_dt():
     times = [s.t for _, s in got]
     assert times == [0.0, 0.01, 0.02, 0.03, 1.0, 1.02]
     assert (np.diff(times) > 0).all()
-    assert src.status()["faults"] == {"repeats": 1, "backward": 1, "gaps": 1, "invalid": 2}
+    assert src.status()["time"] == {"invalid": 2, "repeat": 1, "backward": 1, "gap": 1, "jump": 0, "period_s": pytest.approx(0.01)}
     assert np.isfinite([v for _, s in got for v in s.gyr]).all()
 
 
@@ -162,17 +165,29 @@ def test_real_time_smoke():
     assert [s.gyr.x for s in got] == list(range(20))
 
 
-def test_parse_replay_url():
-    assert parse_replay_url("replay:/data/run%201.csv?speed=2.5&loop=true") == {
-        "path_or_recording": "/data/run 1.csv", "speed": 2.5, "loop": True,
-    }
-    assert parse_replay_url("replay:rec.zip") == {"path_or_recording": "rec.zip"}
-    assert parse_replay_url("replay://x.hdf5?speed=max&loop=0&sort=yes&format=broad") == {
-        "path_or_recording": "x.hdf5", "speed": "max", "loop": False, "sort": True, "format": "broad",
-    }
-    for bad in ("serial:/dev/ttyUSB0", "replay:", "replay:f?speed=-1", "replay:f?speed=abc", "replay:f?loop=maybe", "replay:f?colour=red"):
-        with pytest.raises(ValueError):
-            parse_replay_url(bad)
+def test_replay_urls(tmp_path):
+    path = tmp_path / "run 1.csv"
+    with CsvLogWriter(path, ("gyr",), {"rate_hz": 100}) as w:
+        for k in (0, 2, 1):  # out of order: sort=true reorders
+            w.write(Sample(k * 0.01, Vec3(k, 0, 0)))
+    src = open_source(f"replay:{str(path).replace(' ', '%20')}?speed=max&loop=false&sort=yes&format=imutrack-csv")
+    assert isinstance(src, ReplaySource) and src.file == str(path)
+    assert (src.speed, src.loop, src.recording.format) == ("max", False, "imutrack-csv")
+    assert [s.gyr.x for _, s in play(src)] == [0, 1, 2]
+    src = open_source(f"replay://{tmp_path / 'run%201.csv'}?speed=2.5&loop=ON&sort=1")
+    assert src.speed == 2.5 and src.loop is True
+    for bad, message in [
+        ("replay:", "names no file"),
+        ("replay:f?speed=-1", "speed must be a number > 0 or 'max', got '-1'"),
+        ("replay:f?speed=abc", "speed must be a number > 0 or 'max'"),
+        ("replay:f?loop=maybe", "loop must be true or false"),
+        ("replay:f?format=xls", "format must be one of imutrack-csv, broad"),
+        ("replay:f?colour=red", "unknown option 'colour' (valid: speed, loop, format, sort, protocol, rate)"),
+    ]:
+        with pytest.raises(SourceUrlError, match=re.escape(message)):
+            open_source(bad)
+    with pytest.raises(LogFormatError, match="no such file"):
+        open_source(f"replay:{tmp_path / 'missing.csv'}")
 
 
 def test_loop_of_a_single_sample_still_advances_time():

@@ -103,7 +103,7 @@ def test_simulated_device_on_a_pty_is_served_correctly(protocol):
     assert source["port"] == pty and source["protocol"] == protocol and source["connected"] is True
     assert source["frames_good"] > 200 and source["frames_bad"] == 0 and source["drops"] == 0
     assert health["samples"]["dropped_total"] == 0 and math.isclose(source["rate_hz"], 200.0, rel_tol=0.1)
-    assert source["time"]["gaps"] <= 2 and source["time"]["jumps"] == 0 and source["time"]["backward"] == 0
+    assert source["time"]["gap"] <= 2 and source["time"]["jump"] == 0 and source["time"]["backward"] == 0
 
 
 def test_auto_detects_the_protocol():

@@ -4,11 +4,11 @@ import os
 import tty
 
 import pytest
+from imutrack.drivers import open_source
 from imutrack.drivers.protocols import encoder
 from imutrack.drivers.serial_source import PortOpenError, SerialSource, open_port
-from imutrack.drivers.url import parse_serial_url
 from imutrack.orientation.sample import Sample, Vec3
-from support import Running, wait_for
+from support import Running, url_problem, wait_for
 
 
 class Pty:
@@ -145,33 +145,34 @@ def test_constructor_rejects_bad_settings():
 # -- serial:// URLs ------------------------------------------------------------------------
 
 def test_url_with_protocol_options():
-    path, options = parse_serial_url("serial:///dev/ttyUSB0?baud=9600&protocol=witmotion&mag_scale=0.15&rate=200")
-    assert path == "/dev/ttyUSB0"
-    assert options == {"baud": 9600, "protocol": "witmotion", "mag_scale": "0.15", "rate_hz": 200.0}
+    source = open_source("serial:///dev/ttyUSB0?baud=9600&protocol=witmotion&mag_scale=0.15&rate=200")
+    assert isinstance(source, SerialSource) and source.path == "/dev/ttyUSB0"
+    assert (source.baud, source.parity, source.protocol, source.nominal_rate_hz) == (9600, "N", "witmotion", 200.0)
+    assert source._parser._mag_scale == 0.15  # the protocol option reached the parser
 
 
 def test_url_by_id_path_text_columns_and_parity_names():
     url = ("serial:///dev/serial/by-id/usb-Silicon_Labs_CP2102_USB_to_UART-if00-port0"
            "?protocol=text&columns=t,ax,ay,az,gx,gy,gz&gyro=deg/s&parity=even")
-    path, options = parse_serial_url(url)
-    assert path == "/dev/serial/by-id/usb-Silicon_Labs_CP2102_USB_to_UART-if00-port0"
-    assert options["columns"] == "t,ax,ay,az,gx,gy,gz" and options["parity"] == "E"
-    assert SerialSource(path, **options).protocol == "text"
+    source = open_source(url)
+    assert source.path == "/dev/serial/by-id/usb-Silicon_Labs_CP2102_USB_to_UART-if00-port0"
+    assert source.parity == "E" and source.protocol == "text"
+    assert open_source("serial://COM3?parity=o").path == "COM3" and open_source("serial://COM3?parity=o").parity == "O"
+    assert open_source("serial:///dev/tty%20odd").path == "/dev/tty odd"  # percent-decoded
 
 
 @pytest.mark.parametrize("url, message", [
-    ("tcp://host:1", "serial://"),
     ("serial://?baud=9600", "no port path"),
-    ("serial:///dev/x?baud=fast", "baud must be a positive integer"),
-    ("serial:///dev/x?parity=Q", "parity"),
-    ("serial:///dev/x?rate=-1", "rate"),
-    ("serial:///dev/x?protocol=nmea", "unknown protocol 'nmea'"),
+    ("serial:///dev/x?baud=fast", "baud must be an integer >= 1, got 'fast'"),
+    ("serial:///dev/x?baud=0", "baud must be an integer >= 1, got '0'"),
+    ("serial:///dev/x?parity=Q", "parity must be one of N, E, O, M, S, none, even, odd, mark, space"),
+    ("serial:///dev/x?rate=-1", "rate must be a number > 0"),
+    ("serial:///dev/x?protocol=nmea", "protocol must be one of xsens, witmotion"),
     ("serial:///dev/x?protocol=vectornav&mag_scale=1", "takes no option 'mag_scale'"),
     ("serial:///dev/x?protocol=text", "column map"),
     ("serial:///dev/x?protocol=witmotion&mag_scale=abc", "mag_scale"),
-    ("serial:///dev/x?baud=1&baud=2", "given twice"),
-    ("serial:///dev/x?colour=red", "takes no option 'colour'"),
+    ("serial:///dev/x?baud=1&baud=2", "option 'baud' given twice"),
+    ("serial:///dev/x?colour=red", "unknown option 'colour' (valid: baud, parity, protocol, rate, "),
 ])
 def test_url_errors_are_clear(url, message):
-    with pytest.raises(ValueError, match=message):
-        parse_serial_url(url)
+    assert message in url_problem(url)

@@ -15,7 +15,8 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample, Vec3
 from imutrack.service.app import create_app
-from imutrack.service.sources import SourceUrlError, open_source
+from imutrack.drivers import open_source
+from imutrack.errors import SourceUrlError
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.source import SimSource
@@ -94,9 +95,9 @@ def test_bad_samples_are_counted_and_never_reach_the_state():
         ]
     )
     health = tracker.health()
-    dropped = health["samples"]["dropped"]
-    assert dropped["repeated_time"] == 1 and dropped["backward_time"] == 1
-    assert health["estimator"]["gyr_bad"] == 2 and health["time_faults"]["gaps"] == 1
+    faults = health["time_faults"]
+    assert faults["repeat"] == 1 and faults["backward"] == 1 and health["samples"]["dropped"]["time_fault"] == 2
+    assert health["estimator"]["gyr_bad"] == 2 and faults["gap"] == 1 and faults["jump"] == faults["invalid"] == 0
     assert health["error"] is None and health["estimator"]["restarts"] == 0
     assert tracker.state.samples == 7
     # 3 steps of 0.01 s at 1 rad/s about z: nothing of the NaN, the huge value, the repeat or the gap.
@@ -154,8 +155,8 @@ def test_source_urls():
     for bad, message in [
         ("nope:x", "unknown source kind"),
         ("sim:wobble", "unknown motion profile"),
-        ("sim?rate=fast", "not a number"),
-        ("sim?rate=-5", "rate_hz must be > 0"),
+        ("sim?rate=fast", "rate must be a number > 0, got 'fast'"),
+        ("sim?rate=-5", "rate must be a number > 0, got '-5'"),
         ("sim?colour=red", "unknown option"),
     ]:
         with pytest.raises(SourceUrlError, match=message):

@@ -14,7 +14,8 @@ import pytest
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.service.app import create_app
-from imutrack.service.sources import SourceUrlError, open_source
+from imutrack.drivers import open_source
+from imutrack.errors import SourceUrlError
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import (

@@ -75,7 +75,7 @@ def test_guard_passes_a_regular_stream_unchanged():
     ts = [1.0 + 0.01 * k for k in range(100)]
     assert [g.check(t) for t in ts] == ts
     assert g.period == pytest.approx(0.01)
-    assert g.stats()["gaps"] == g.stats()["repeats"] == g.stats()["backward"] == 0
+    assert g.stats()["gap"] == g.stats()["repeat"] == g.stats()["backward"] == 0
 
 
 def test_guard_drops_repeats_counts_gaps_rebases_backward_and_huge_jumps():
@@ -86,7 +86,7 @@ def test_guard_drops_repeats_counts_gaps_rebases_backward_and_huge_jumps():
     kept = [t for t in out if t is not None]
     dts = np.diff(kept)
     assert np.all(dts > 0) and np.all(dts <= 0.05 + 1e-12)  # the real gap of 0.05 s passes
-    assert g.stats() == {"repeats": 1, "backward": 1, "gaps": 1, "jumps": 1, "period_s": pytest.approx(0.01)}
+    assert g.stats() == {"invalid": 0, "repeat": 1, "backward": 1, "gap": 1, "jump": 1, "period_s": pytest.approx(0.01)}
     assert kept[-1] - kept[-2] == pytest.approx(0.01)  # after a rebase the stream runs at its own pace
 
 
@@ -97,7 +97,7 @@ def test_guard_rebase_next_continues_one_period_later_without_counting():
     g.rebase_next()
     assert g.check(0.5) == pytest.approx(5.03)
     assert g.check(0.51) == pytest.approx(5.04)
-    assert g.stats()["jumps"] == g.stats()["backward"] == 0
+    assert g.stats()["jump"] == g.stats()["backward"] == 0
 
 
 def test_guard_period_recovers_from_a_wrong_first_step():
@@ -106,9 +106,9 @@ def test_guard_period_recovers_from_a_wrong_first_step():
     times = [0.0, 0.0004] + [0.0004 + 0.005 * k for k in range(1, 400)]
     for t in times:
         assert guard.check(t) is not None
-    assert guard.gaps <= TimeGuard.GAP_RUN_RESET
+    assert guard.stats()["gap"] <= TimeGuard.GAP_RUN_RESET
     assert abs(guard.period - 0.005) < 1e-4
     with_rate = TimeGuard(nominal_period=0.005)
     for t in times:
         with_rate.check(t)
-    assert with_rate.gaps == 0
+    assert with_rate.stats()["gap"] == 0

@@ -27,6 +27,7 @@ non-finite. A connection error, HTTP error, garbled HTTP reply or timeout (each 
 ``TIMEOUT``) disconnects; polling resumes with exponential backoff and continues from T,
 so data recorded meanwhile is fetched on return. A new ``status.session`` (the experiment
 was cleared or restarted: its times start again) resets T and rebases the time.
+``open_url`` opens a ``phyphox://`` URL (``imutrack.drivers.open_source``).
 """
 
 from __future__ import annotations
@@ -39,11 +40,12 @@ import time
 import urllib.error
 import urllib.request
 
+from ..live import Link, live_status
 from ..source import Sink, Source
-from ..backoff import Backoff
-from .stream import SampleStream, real
+from ..url import NameList, Option, SourceUrl
+from .stream import MAX_AGE, SampleStream, check_address, real
 
-__all__ = ["PhyphoxSource", "DEFAULT_BUFFERS"]
+__all__ = ["PhyphoxSource", "DEFAULT_BUFFERS", "URL_OPTIONS", "open_url"]
 
 #: Buffer names per sensor kind: (x, y, z, time).
 DEFAULT_BUFFERS = {
@@ -69,10 +71,7 @@ class PhyphoxSource(Source):
 
     def __init__(self, host: str, port: int = 8080, *, gyro=DEFAULT_BUFFERS["gyr"], acc=DEFAULT_BUFFERS["acc"],
                  mag=DEFAULT_BUFFERS["mag"], max_age: float = 0.1) -> None:
-        if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
-            raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
-        if not host:
-            raise ValueError("host must be given (the phone's address)")
+        check_address(host, port)
         self.host = host
         self.port = port
         self.buffers: dict[str, tuple[str, str, str, str]] = {}
@@ -88,15 +87,10 @@ class PhyphoxSource(Source):
         self._after: dict[str, float | None] = dict.fromkeys(self.buffers)
         self.session: str | None = None
         self.measuring: bool | None = None
-        self.connected = False
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
         self.polls = 0
         self.malformed = 0
         self.sessions = 0
-        self.connect_attempts = 0
-        self.reconnects = 0
-        self.reconnect_attempts = 0
-        self.last_error: str | None = None
-        self._lost = False
 
     @property
     def name(self) -> str:
@@ -104,7 +98,7 @@ class PhyphoxSource(Source):
 
     @property
     def sensors(self) -> frozenset[str]:
-        return frozenset(self._stream.seen) or frozenset(self.buffers)
+        return frozenset(self._stream.flow.seen) or frozenset(self.buffers)
 
     def request_url(self) -> str:
         """The /get URL of the next poll (T per group: the last time received, or full)."""
@@ -117,22 +111,19 @@ class PhyphoxSource(Source):
         return f"http://{self.host}:{self.port}/get?" + "&".join(query)
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
-        backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
         while not stop.is_set():
             started = time.monotonic()
             body = self._fetch()
             if body is None:
-                backoff.wait(stop)
+                self.link.wait(stop)
                 continue
-            backoff.reset()
             self._handle(body, sink)
             stop.wait(max(0.0, self.POLL_PERIOD - (time.monotonic() - started)))
-        self.connected = False
+        self.link.down()
 
     def status(self) -> dict:
         return {
-            "live": self.connected and self._stream.live(),
-            "connected": self.connected,
+            **live_status(self._stream.flow, self.link),
             "url": f"http://{self.host}:{self.port}/get",
             "session": self.session,
             "measuring": self.measuring,
@@ -140,31 +131,22 @@ class PhyphoxSource(Source):
             "malformed": self.malformed,
             "sessions": self.sessions,
             **self._stream.stats(),
-            "reconnects": self.reconnects,
-            "reconnect_attempts": self.reconnect_attempts,
-            "last_error": self.last_error,
         }
 
     # -- polling -------------------------------------------------------------------------
     def _fetch(self) -> bytes | None:
         """The body of one /get, or None (disconnected, error recorded)."""
-        if not self.connected:
-            if self.connect_attempts:
-                self.reconnect_attempts += 1
-            self.connect_attempts += 1
+        link = self.link
+        if not link.connected:
+            link.attempt()
         try:
             with self._opener.open(self.request_url(), timeout=self.TIMEOUT) as response:
                 body = response.read()
         except (urllib.error.URLError, http.client.HTTPException, OSError, ValueError) as exc:  # HTTPError: URLError
-            self.last_error = f"{self.host}:{self.port}: {getattr(exc, 'reason', None) or exc}"
-            if self.connected:
-                self._lost = True
-            self.connected = False
+            link.fail(f"{self.host}:{self.port}: {getattr(exc, 'reason', None) or exc}")
             return None
-        if not self.connected:
-            if self._lost:
-                self.reconnects += 1
-            self.connected = True
+        if not link.connected:
+            link.up()
         self.polls += 1
         return body
 
@@ -229,3 +211,19 @@ def _number(value) -> float | None:
     if value is None:
         return float("nan")
     return real(value)
+
+
+#: The options of ``phyphox://`` URLs (see ``open_url``): each sensor's buffers, and max_age.
+URL_OPTIONS = (
+    Option("gyro", NameList("buffer names (x, y, z, time)", count=4, forbidden="&=")),
+    Option("acc", NameList("buffer names (x, y, z, time)", count=4, forbidden="&=", none=True)),
+    Option("mag", NameList("buffer names (x, y, z, time)", count=4, forbidden="&=", none=True)),
+    MAX_AGE,
+)
+
+
+def open_url(url: SourceUrl) -> PhyphoxSource:
+    """``phyphox://HOST[:PORT]?gyro=gyrX,gyrY,gyrZ,gyr_time&acc=none&max_age=0.1`` (port 8080;
+    iOS serves on 80). Buffers not named are DEFAULT_BUFFERS."""
+    host, port = url.host_port(8080)
+    return PhyphoxSource(host, port, **url.options(URL_OPTIONS))

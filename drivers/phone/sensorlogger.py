@@ -36,7 +36,8 @@ object, a ``payload`` that is not a list, and each entry that is not an object, 
 string ``name``, a ``time`` that is not an integer ns, or values that are missing, not
 numbers or not finite; the good entries of the batch are kept. When entries are waiting and this batch would make
 more than ``max_queued`` (``run`` is not keeping up or not running) the batch is refused
-(``reason`` says so; the endpoint should answer 503).
+(``reason`` says so; the endpoint should answer 503). ``open_url`` opens a ``sensorlogger:``
+URL (``imutrack.drivers.open_source``).
 """
 
 from __future__ import annotations
@@ -48,11 +49,16 @@ from collections import deque
 
 from imutrack.orientation.sample import Vec3
 
+from ..live import live_status
 from ..logs.sensorlogger import acceleration_sign
 from ..source import Sink, Source
-from .stream import SampleStream, nanoseconds, real
+from ..url import BOOLEAN, Choice, Option, SourceUrl
+from .stream import MAX_AGE, SampleStream, nanoseconds, real
 
-__all__ = ["SensorLoggerPushSource", "ENTRY_VALUES"]
+__all__ = ["SensorLoggerPushSource", "ENTRY_VALUES", "PLATFORMS", "URL_OPTIONS", "open_url"]
+
+#: The platforms the app runs on (they differ in the sign of acceleration; see the module docstring).
+PLATFORMS = ("android", "ios")
 
 #: Entry names read, with their value keys.
 ENTRY_VALUES = {
@@ -81,7 +87,7 @@ class SensorLoggerPushSource(Source):
 
     def __init__(self, *, platform: str = "android", standardised: bool = False, max_age: float = 0.1,
                  max_queued: int = 100_000) -> None:
-        if platform not in ("android", "ios"):
+        if platform not in PLATFORMS:
             raise ValueError(f"platform must be 'android' or 'ios', got {platform!r}")
         if isinstance(max_queued, bool) or not isinstance(max_queued, int) or max_queued < 1:
             raise ValueError(f"max_queued must be a positive integer, got {max_queued!r}")
@@ -122,7 +128,7 @@ class SensorLoggerPushSource(Source):
 
     @property
     def sensors(self) -> frozenset[str]:
-        return frozenset(self._stream.seen) or frozenset({"gyr", "acc", "mag"})
+        return frozenset(self._stream.flow.seen) or frozenset({"gyr", "acc", "mag"})
 
     # -- the endpoint's side -------------------------------------------------------------
     def accept(self, body) -> dict:
@@ -183,7 +189,7 @@ class SensorLoggerPushSource(Source):
                 "last_error": self.last_error,
             }
         return {
-            "live": self._stream.live(),
+            **live_status(self._stream.flow),
             "platform": self.platform,
             "standardised": self.standardised,
             "session": self.session,
@@ -235,6 +241,16 @@ class SensorLoggerPushSource(Source):
                 stream.event("mag", t, v, sink)
             elif name == "orientation":
                 self.reference = {"t": t, "q": list(v), "frame": self._reference_frame}
+
+
+#: The options of ``sensorlogger:`` URLs (see ``open_url``).
+URL_OPTIONS = (Option("platform", Choice(PLATFORMS)), Option("standardised", BOOLEAN), MAX_AGE)
+
+
+def open_url(url: SourceUrl) -> SensorLoggerPushSource:
+    """``sensorlogger:?platform=android|ios&standardised=false&max_age=0.1``: no address, the phone pushes."""
+    url.no_target("sensorlogger takes no address (the phone pushes to the service), e.g. sensorlogger:?platform=ios")
+    return SensorLoggerPushSource(**url.options(URL_OPTIONS))
 
 
 def _parse_body(body):

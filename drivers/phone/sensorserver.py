@@ -23,6 +23,7 @@ neither raises. ``recv`` waits at most ``RECV_TIMEOUT`` so ``run`` returns promp
 pings unanswered for ``PING_TIMEOUT`` s: a phone that left the Wi-Fi without closing) the source
 is disconnected and reconnects with exponential backoff (``BACKOFF_MIN`` ..
 ``BACKOFF_MAX`` s); each reconnect restarts the merger and rebases the time guard.
+``open_url`` opens a ``sensorserver://`` URL (``imutrack.drivers.open_source``).
 """
 
 from __future__ import annotations
@@ -35,11 +36,13 @@ from urllib.parse import quote
 from websockets.exceptions import WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
+from ..live import Link, live_status
 from ..source import Sink, Source
-from ..backoff import Backoff
-from .stream import SampleStream, nanoseconds, vector3
+from ..url import NameList, Option, SourceUrl
+from .merge import KINDS
+from .stream import MAX_AGE, SampleStream, check_address, nanoseconds, vector3
 
-__all__ = ["SensorServerSource", "SENSOR_TYPES", "sensorserver_path"]
+__all__ = ["SensorServerSource", "SENSOR_TYPES", "URL_OPTIONS", "open_url", "sensorserver_path"]
 
 #: Android sensor type strings -> imutrack event kinds.
 SENSOR_TYPES = {
@@ -70,10 +73,7 @@ class SensorServerSource(Source):
     PING_TIMEOUT = 5.0  # s ... is declared lost this long after an unanswered ping
 
     def __init__(self, host: str, port: int = 8080, *, sensors=("gyr", "acc", "mag"), max_age: float = 0.1) -> None:
-        if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
-            raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
-        if not host:
-            raise ValueError("host must be given (the phone's address)")
+        check_address(host, port)
         wanted = frozenset(sensors)
         if "gyr" not in wanted or not wanted <= set(SENSOR_TYPES.values()):
             raise ValueError(f"sensors must include 'gyr' and come from gyr, acc, mag; got {sorted(wanted)}")
@@ -85,15 +85,10 @@ class SensorServerSource(Source):
         self._wanted = wanted
         self._stream = SampleStream(max_age)
         self._ns0: int | None = None
-        self.connected = False
-        self.connect_attempts = 0
-        self.reconnects = 0
-        self.reconnect_attempts = 0
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
         self.messages = 0
         self.malformed = 0
         self.ignored = 0
-        self.last_error: str | None = None
-        self._lost = False
 
     @property
     def name(self) -> str:
@@ -102,19 +97,17 @@ class SensorServerSource(Source):
     @property
     def sensors(self) -> frozenset[str]:
         """Sensors seen so far, or those subscribed to before any sample."""
-        return frozenset(self._stream.seen) or self._wanted
+        return frozenset(self._stream.flow.seen) or self._wanted
 
     def run(self, sink: Sink, stop: threading.Event) -> None:
-        backoff = Backoff(self.BACKOFF_MIN, self.BACKOFF_MAX)
         while not stop.is_set():
             ws = self._connect()
             if ws is None:
-                backoff.wait(stop)
+                self.link.wait(stop)
                 continue
-            backoff.reset()
             with ws:
                 self._receive(ws, sink, stop)
-            self.connected = False
+            self.link.down()
 
     def _receive(self, ws: ClientConnection, sink: Sink, stop: threading.Event) -> None:
         """Handle messages until ``stop`` or the connection is lost."""
@@ -124,23 +117,18 @@ class SensorServerSource(Source):
             except TimeoutError:
                 continue
             except (WebSocketException, OSError) as exc:
-                self.last_error = f"{self.url} lost: {exc}"
-                self._lost = True
+                self.link.fail(f"{self.url} lost: {exc}")
                 return
             self._handle(message, sink)
 
     def status(self) -> dict:
         return {
-            "live": self.connected and self._stream.live(),
-            "connected": self.connected,
+            **live_status(self._stream.flow, self.link),
             "url": self.url,
             "messages": self.messages,
             "malformed": self.malformed,
             "ignored": self.ignored,
             **self._stream.stats(),
-            "reconnects": self.reconnects,
-            "reconnect_attempts": self.reconnect_attempts,
-            "last_error": self.last_error,
         }
 
     # -- connection ----------------------------------------------------------------------
@@ -150,9 +138,7 @@ class SensorServerSource(Source):
         The TCP socket is opened here, so no proxy from the environment is used (the phone
         is on the local network) and the connect is bounded by ``OPEN_TIMEOUT``.
         """
-        if self.connect_attempts:
-            self.reconnect_attempts += 1
-        self.connect_attempts += 1
+        self.link.attempt()
         sock = None
         try:
             sock = socket.create_connection((self.host, self.port), timeout=self.OPEN_TIMEOUT)
@@ -161,13 +147,11 @@ class SensorServerSource(Source):
         except (WebSocketException, OSError) as exc:  # TimeoutError is an OSError
             if sock is not None:
                 sock.close()
-            self.last_error = f"cannot connect to {self.url}: {exc}"
+            self.link.fail(f"cannot connect to {self.url}: {exc}")
             return None
-        if self._lost:
-            self.reconnects += 1
+        self.link.up()
         self._stream.restart()
         self._ns0 = None
-        self.connected = True
         return ws
 
     # -- messages ------------------------------------------------------------------------
@@ -195,3 +179,13 @@ class SensorServerSource(Source):
             self._ns0 = ns
         self._stream.event(kind, (ns - self._ns0) / 1e9, xyz, sink)
 
+
+
+#: The options of ``sensorserver://`` URLs (see ``open_url``).
+URL_OPTIONS = (Option("sensors", NameList("sensor kinds", allowed=KINDS, required=("gyr",))), MAX_AGE)
+
+
+def open_url(url: SourceUrl) -> SensorServerSource:
+    """``sensorserver://HOST[:PORT]?sensors=gyr,acc,mag&max_age=0.1`` (port 8080 by default)."""
+    host, port = url.host_port(8080)
+    return SensorServerSource(host, port, **url.options(URL_OPTIONS))

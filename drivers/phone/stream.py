@@ -1,10 +1,12 @@
-"""What every phone source shares: events -> merger -> time guard -> sink, counters.
+"""What every phone source shares: events -> merger -> time guard -> sink, counters, URL options.
 
-``SampleStream`` owns a ``SensorMerger`` (gyro-driven Samples) and a
+``SampleStream`` owns a ``SensorMerger`` (gyro-driven Samples), a
 ``drivers.timestamps.TimeGuard`` (every dt handed on positive and bounded; a reconnect
-is rebased, not counted as a jump), counts samples and sink refusals, and measures the
-delivered rate.
+is rebased, not counted as a jump) and a ``drivers.live.SampleFlow`` (samples, sink
+refusals, sensors seen, delivered rate, liveness).
 ``real``, ``nanoseconds`` and ``vector3`` check JSON values (a bool is not a number).
+``MAX_AGE`` is the URL option every phone scheme takes (see SensorMerger); ``check_address``
+checks the phone's host and port of the sources that connect to it.
 """
 
 from __future__ import annotations
@@ -12,14 +14,26 @@ from __future__ import annotations
 import math
 import time
 
-from imutrack.drivers.timestamps import TimeGuard
-
+from ..live import SampleFlow
 from ..source import Sink
+from ..timestamps import TimeGuard
+from ..url import Number, Option
 from .merge import SensorMerger
 
-__all__ = ["SampleStream", "real", "nanoseconds", "vector3"]
+__all__ = ["SampleStream", "MAX_AGE", "check_address", "real", "nanoseconds", "vector3"]
+
+#: The ``max_age`` URL option of every phone scheme: s, see SensorMerger.
+MAX_AGE = Option("max_age", Number(above=0.0))
 
 _NS_LIMIT = 2**63  # timestamps are signed 64-bit integers on the phones
+
+
+def check_address(host: str, port: int) -> None:
+    """ValueError unless ``host`` is given and ``port`` is an integer in 1..65535."""
+    if not isinstance(port, int) or isinstance(port, bool) or not 0 < port < 65536:
+        raise ValueError(f"port must be an integer in 1..65535, got {port!r}")
+    if not host:
+        raise ValueError("host must be given (the phone's address)")
 
 
 def real(value) -> float | None:
@@ -56,19 +70,13 @@ def vector3(values) -> tuple[float, float, float] | None:
 class SampleStream:
     """Phone events in, safe Samples out to a sink; see the module docstring.
 
-    max_age: s, see SensorMerger. live_window: s without a sample after which ``live`` is False.
+    max_age: s, see SensorMerger. live_window: s without a sample after which ``flow.live()`` is False.
     """
 
     def __init__(self, max_age: float = 0.1, live_window: float = 2.0) -> None:
         self.merger = SensorMerger(max_age)
         self.guard = TimeGuard()
-        self.live_window = live_window
-        self.samples = 0
-        self.drops = 0
-        self.rate_hz = 0.0
-        self.seen: set[str] = set()
-        self._last_sample_at: float | None = None
-        self._rate_mark: tuple[float, int] | None = None
+        self.flow = SampleFlow(live_window)
 
     def restart(self) -> None:
         """A new connection or session: the streams start afresh and the time is rebased."""
@@ -85,38 +93,9 @@ class SampleStream:
             return
         if t_safe != sample.t:
             sample = type(sample)(t_safe, sample.gyr, sample.acc, sample.mag)
-        self.seen.add("gyr")
-        if sample.acc is not None:
-            self.seen.add("acc")
-        if sample.mag is not None:
-            self.seen.add("mag")
-        self.samples += 1
-        if not sink(sample):
-            self.drops += 1
-        self._tick(time.monotonic())
-
-    def _tick(self, now: float) -> None:
-        self._last_sample_at = now
-        if self._rate_mark is None:
-            self._rate_mark = (now, self.samples)
-        mark_t, mark_n = self._rate_mark
-        if now - mark_t >= 1.0:
-            self.rate_hz = (self.samples - mark_n) / (now - mark_t)
-            self._rate_mark = (now, self.samples)
-
-    def live(self) -> bool:
-        """True while samples keep coming (the last one within ``live_window`` seconds)."""
-        last = self._last_sample_at
-        return last is not None and time.monotonic() - last < self.live_window
+        self.flow.deliver(sample, sink)
+        self.flow.tick(time.monotonic())
 
     def stats(self) -> dict:
-        """Common status fields: samples, drops, rate_hz, merge counters, time guard counters."""
-        live = self.live()
-        return {
-            "samples": self.samples,
-            "drops": self.drops,
-            "rate_hz": self.rate_hz if live else 0.0,
-            "merge": self.merger.stats(),
-            "time": self.guard.stats(),
-        }
-
+        """The merge counters and the time guard's fault counts (``merge``, ``time``)."""
+        return {"merge": self.merger.stats(), "time": self.guard.stats()}

@@ -16,9 +16,9 @@ import contextlib
 import sys
 import threading
 
+from imutrack.drivers import open_source
 from imutrack.errors import ImutrackError, UsageError
 
-from ..sources import open_source
 from .common import stop_on_signals
 
 __all__ = ["add_parser"]

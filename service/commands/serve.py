@@ -6,11 +6,9 @@ import argparse
 import signal
 import socket
 
-from imutrack.orientation.fusion import MODES, FusionFilter
-
+from imutrack.drivers import open_source
 from imutrack.errors import ImutrackError
-
-from ..sources import open_source
+from imutrack.orientation.fusion import MODES, FusionFilter
 
 __all__ = ["add_parser"]
 

@@ -8,7 +8,10 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+from imutrack.drivers import open_source
 from imutrack.drivers.source import Source
+from imutrack.errors import SourceUrlError
 from imutrack.orientation.sample import Sample
 
 #: The installed ``imutrack`` console script (beside this interpreter in a virtual environment):
@@ -87,3 +90,13 @@ class SilentSource(Source):
 
     def status(self) -> dict:
         return {"live": True}
+
+
+def url_problem(url: str) -> str:
+    """What ``open_source(url)`` says is wrong: its SourceUrlError's message, which must start with
+    the quoted URL, without that start."""
+    with pytest.raises(SourceUrlError) as error:
+        open_source(url)
+    message = str(error.value)
+    assert message.startswith(repr(url) + ": "), message
+    return message[len(repr(url)) + 2:]

@@ -1,0 +1,68 @@
+"""The source registry: ``open_source(url)`` hands a URL to the one handler of its scheme.
+
+    serial:///dev/ttyUSB0?baud=115200&protocol=auto   drivers.serial_source.open_url
+    replay:FILE?speed=1&loop=false                     drivers.replay.open_url
+    sensorserver://PHONE:8080                          drivers.phone.sensorserver.open_url
+    phyphox://PHONE:8080                               drivers.phone.phyphox.open_url
+    sensorlogger:?platform=android                     drivers.phone.sensorlogger.open_url
+
+Other rooms add their own schemes with ``register_scheme`` (the simulator registers ``sim``
+when ``imutrack.simulator`` is imported; drivers never import the simulator). A handler is
+a callable ``handler(SourceUrl) -> Source``, or its ``"module:function"`` name, imported on
+the first URL of its scheme, so ``import imutrack.drivers`` loads no driver. Handlers read
+their options with ``SourceUrl.options`` (drivers.url: one set of rules for every scheme)
+and raise ``imutrack.errors`` types: SourceUrlError for a bad URL, LogFormatError for a log
+that cannot be read, ... An unknown scheme is a SourceUrlError naming the known ones.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Callable
+
+from .url import SourceUrl
+
+if TYPE_CHECKING:
+    from .source import Source
+
+__all__ = ["open_source", "register_scheme", "known_schemes"]
+
+Handler = Callable[[SourceUrl], "Source"]
+
+_HANDLERS: dict[str, Handler | str] = {
+    "serial": "imutrack.drivers.serial_source:open_url",
+    "replay": "imutrack.drivers.replay:open_url",
+    "sensorserver": "imutrack.drivers.phone.sensorserver:open_url",
+    "phyphox": "imutrack.drivers.phone.phyphox:open_url",
+    "sensorlogger": "imutrack.drivers.phone.sensorlogger:open_url",
+}
+
+
+def register_scheme(scheme: str, handler: Handler | str) -> None:
+    """Let ``open_source`` open URLs of ``scheme`` with ``handler`` (a callable or "module:function").
+
+    One handler per scheme: registering the same one again does nothing, another one is a
+    ValueError (a programming error, not a user's).
+    """
+    scheme = scheme.lower()
+    known = _HANDLERS.get(scheme)
+    if known is not None and known != handler:
+        raise ValueError(f"source scheme {scheme!r} already has a handler: {known!r}")
+    _HANDLERS[scheme] = handler
+
+
+def known_schemes() -> list[str]:
+    """The registered schemes, sorted."""
+    return sorted(_HANDLERS)
+
+
+def open_source(url: str) -> Source:
+    """The Source that ``url`` names; SourceUrlError (or another imutrack error) saying why not."""
+    parsed = SourceUrl.parse(url)
+    handler = _HANDLERS.get(parsed.scheme)
+    if handler is None:
+        raise parsed.error(f"unknown source kind {parsed.scheme!r}; known: {', '.join(known_schemes())}")
+    if isinstance(handler, str):
+        module, _, name = handler.partition(":")
+        handler = getattr(importlib.import_module(module), name)
+    return handler(parsed)
