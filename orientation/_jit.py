@@ -2,13 +2,18 @@
 
 ``njit`` compiles a kernel with numba when it can be imported and returns None
 otherwise, so every caller keeps a pure-numpy path. ``jitable`` marks a scalar helper
-that plain Python calls as it is and compiled kernels inline (numba's register_jitable). Set ``IMUTRACK_NO_NUMBA=1`` to
-force the numpy paths (tests use it to check that both give the same answer).
+that plain Python calls as it is and compiled kernels inline (numba's register_jitable).
+Set ``IMUTRACK_NO_NUMBA=1`` to force the numpy paths (tests use it to check that both
+give the same answer). Compiled kernels are kept on disk by ``_kernel_cache``, keyed on
+every source file they can compile (never numba's own cache=True, which is keyed on the
+kernel's own file only).
 """
 
 from __future__ import annotations
 
 import os
+
+from . import _kernel_cache
 
 try:  # numba is a dependency, but a platform it does not support must still work.
     import numba as _numba
@@ -19,10 +24,13 @@ ENABLED = _numba is not None and os.environ.get("IMUTRACK_NO_NUMBA", "") in ("",
 
 
 def njit(function):
-    """numba.njit(cache=True, nogil=True) of ``function``, or None without numba."""
+    """numba.njit(nogil=True, error_model="numpy") of ``function`` with the on-disk kernel
+    cache (when numba's caching API allows it), or None without numba."""
     if not ENABLED:
         return None
-    return _numba.njit(cache=True, nogil=True, error_model="numpy")(function)
+    dispatcher = _numba.njit(nogil=True, error_model="numpy")(function)
+    _kernel_cache.attach(dispatcher)
+    return dispatcher
 
 
 def jitable(function):

@@ -5,9 +5,8 @@ sequences: ``s`` (the resumable state, layout ``STATE_FIELDS``) and ``c`` (tunin
 parameters in internal units followed by coefficients derived from them and the
 sample interval, layout ``COEF_FIELDS``). The streaming filter calls them on Python
 lists; ``kernel.py`` compiles the same functions with numba and calls them on numpy
-arrays, so both paths execute the same operations in the same order. (The batch
-loop lives in this file too, so numba's on-disk cache, keyed on this file, is
-invalidated whenever any of this code changes.)
+arrays, so both paths execute the same operations in the same order. The batch
+loop (``run``) lives here too, beside the step it repeats.
 
 The estimate is the product of three rotations (all sensor/earth maps, Hamilton,
 scalar first)
