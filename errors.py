@@ -78,4 +78,6 @@ def require(module: str, extra: str, purpose: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError as exc:
-        raise MissingDependencyError(f"{purpose} needs the optional package '{module}': pip install 'imutrack[{extra}]'") from exc
+        raise MissingDependencyError(
+            f"{purpose} needs the optional package '{module}': pip install 'imutrack[{extra}]'"
+        ) from exc

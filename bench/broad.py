@@ -26,14 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(REPO))
+from imutrack.drivers.logs import open_log
+from imutrack.orientation import integrate_gyro
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionParams, fuse
+from imutrack.orientation.metrics import error_angles, rmse_deg
+from imutrack.orientation.sample import SampleBatch
 
-from imutrack.drivers.logs import open_log  # noqa: E402
-from imutrack.orientation import integrate_gyro, quaternion as quat  # noqa: E402
-from imutrack.orientation.fusion import FusionParams, fuse  # noqa: E402
-from imutrack.orientation.metrics import error_angles, rmse_deg  # noqa: E402
-from imutrack.orientation.sample import SampleBatch  # noqa: E402
+REPO = Path(__file__).resolve().parent.parent
 
 NWU_TO_ENU = quat.from_axis_angle([0.0, 0.0, 1.0], np.pi / 2)
 

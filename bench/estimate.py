@@ -42,7 +42,8 @@ def main() -> None:
     log, out = folder / f"sim-{args.n}.csv", folder / "estimate.csv"
     if not log.exists():
         batch, truth = SimulatedImu(make_profile("random"), rate_hz=200.0).next_batch(args.n)
-        with CsvLogWriter(log, ("gyr", "acc", "mag"), {"device": "imutrack simulator", "rate_hz": 200}, reference=True) as writer:
+        metadata = {"device": "imutrack simulator", "rate_hz": 200}
+        with CsvLogWriter(log, ("gyr", "acc", "mag"), metadata, reference=True) as writer:
             writer.write_batch(batch, truth.q)
     size_mb = log.stat().st_size / 1e6
 

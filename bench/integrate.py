@@ -109,7 +109,7 @@ def main() -> None:
     rates = {}
     for name, run, n, repeat in methods:
         try:
-            rate, final = best_rate(lambda: run(gyr[:n]), n, repeat)
+            rate, final = best_rate(lambda run=run, n=n: run(gyr[:n]), n, repeat)
         except ImportError as exc:
             print(f"{name:40s} not installed ({exc.name}); pip install -e '.[bench]'")
             continue

@@ -45,7 +45,8 @@ def serve(app):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--n", type=int, default=300, help="samples to time")
-    parser.add_argument("--protocol", default="imutrack", choices=["imutrack", "ximu3", "xsens"], help="a protocol with device time")
+    parser.add_argument("--protocol", default="imutrack", choices=["imutrack", "ximu3", "xsens"],
+                        help="a protocol with device time")
     args = parser.parse_args()
 
     encode = encoder(args.protocol)

@@ -12,9 +12,11 @@ kernel's own file only).
 from __future__ import annotations
 
 import os
+from types import ModuleType
 
 from . import _kernel_cache
 
+_numba: ModuleType | None
 try:  # numba is a dependency, but a platform it does not support must still work.
     import numba as _numba
 except ImportError:  # pragma: no cover - exercised only where numba is absent
@@ -26,7 +28,7 @@ ENABLED = _numba is not None and os.environ.get("IMUTRACK_NO_NUMBA", "") in ("",
 def njit(function):
     """numba.njit(nogil=True, error_model="numpy") of ``function`` with the on-disk kernel
     cache (when numba's caching API allows it), or None without numba."""
-    if not ENABLED:
+    if _numba is None or not ENABLED:
         return None
     dispatcher = _numba.njit(nogil=True, error_model="numpy")(function)
     _kernel_cache.attach(dispatcher)

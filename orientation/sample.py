@@ -15,8 +15,9 @@ of NaN in a SampleBatch.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import Iterable, Iterator, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class SampleBatch:
         return len(self.t)
 
     @classmethod
-    def from_samples(cls, samples: Iterable[Sample]) -> "SampleBatch":
+    def from_samples(cls, samples: Iterable[Sample]) -> SampleBatch:
         samples = list(samples)
         t = np.array([s.t for s in samples], dtype=np.float64)
         gyr = np.array([s.gyr for s in samples], dtype=np.float64).reshape(-1, 3)
@@ -93,7 +94,7 @@ class SampleBatch:
             m = mag[k] if mag is not None and mag[k][0] == mag[k][0] else None
             yield Sample(t, Vec3(*g), None if a is None else Vec3(*a), None if m is None else Vec3(*m))
 
-    def slice(self, start: int, stop: int) -> "SampleBatch":
+    def slice(self, start: int, stop: int) -> SampleBatch:
         """Rows start:stop as a new batch (views, no copy)."""
         cut = slice(start, stop)
         return SampleBatch(

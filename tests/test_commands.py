@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs import open_log
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import fuse
@@ -26,7 +27,8 @@ def imutrack(*args, timeout=120):
 
 
 def start(*args):
-    return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def read_estimate(path):
@@ -49,13 +51,15 @@ def test_simulate_log_then_estimate_and_compare(tmp_path):
 
     out = tmp_path / "est.csv"
     png = tmp_path / "compare.png"
-    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare", "--plot", png)
+    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare",
+                                   "--plot", png)
     assert status == 0, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     data, q = read_estimate(out)
     expected = fuse(recording.batch)
     assert np.array_equal(q, expected.q)  # 17 significant digits: exact
-    assert np.allclose(np.stack([data["yaw_deg"], data["pitch_deg"], data["roll_deg"]], axis=1), np.degrees(quat.to_euler_zyx(q)), atol=1e-12)
+    euler = np.stack([data["yaw_deg"], data["pitch_deg"], data["roll_deg"]], axis=1)
+    assert np.allclose(euler, np.degrees(quat.to_euler_zyx(q)), atol=1e-12)
     assert np.array_equal(data["bias_z_rad_s"], expected.bias[:, 2])
     assert set(np.unique(data["rest"])) <= {0.0, 1.0}
     match = re.search(r"RMSE total ([\d.]+) deg, heading ([\d.]+) deg, inclination ([\d.]+) deg", stdout)
@@ -146,7 +150,8 @@ def estimates_and_replays(tmp_path, path, options=(), query=""):
     process = start("serve", "--source", f"replay:{path}?loop=true{query}", "--port", 0)
     try:
         url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
-        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="an estimate")
+        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")),
+                        what="an estimate")
         assert body["source"] == "replay"
         _, health = get_json(url + "/health")
         assert health["source"]["kind"] == "replay"

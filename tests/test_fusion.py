@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter, FusionParams, FusionState, fuse
 from imutrack.orientation.metrics import error_angles

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from imutrack.orientation.fusion import fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
 from imutrack.orientation.sample import SampleBatch

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from imutrack.orientation import integrate_gyro
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import fuse

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+
 from imutrack.orientation import GyroIntegrator, integrate_gyro
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation._jit import ENABLED as NUMBA

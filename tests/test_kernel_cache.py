@@ -14,9 +14,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-import imutrack
 import numpy as np
 import pytest
+
+import imutrack
 from imutrack.orientation._jit import ENABLED as NUMBA
 
 pytestmark = pytest.mark.skipif(not NUMBA, reason="numba is not importable or IMUTRACK_NO_NUMBA is set")
@@ -117,6 +118,7 @@ def test_copies_at_other_paths_or_under_other_names_share_no_entry(tmp_path):
 def test_a_kernel_the_stamp_does_not_cover_gets_no_disk_cache():
     """A kernel outside orientation/ (its sources are not in the stamp) is compiled per process, never cached."""
     import numba
+
     from imutrack.orientation import _kernel_cache
 
     def double(x):
@@ -131,8 +133,9 @@ def test_a_kernel_the_stamp_does_not_cover_gets_no_disk_cache():
 def test_numba_locator_override_means_no_disk_cache(tmp_path, monkeypatch):
     """NUMBA_CACHE_LOCATOR_CLASSES would replace the stamped locator: then no disk cache, rather than a stale one."""
     import numba
-    from imutrack.orientation import _kernel_cache, integrate
     from numba.core import config
+
+    from imutrack.orientation import _kernel_cache, integrate
 
     monkeypatch.setenv("IMUTRACK_CACHE_DIR", str(tmp_path))
     cached = numba.njit(integrate._integrate_loop)

@@ -8,16 +8,15 @@ import signal
 import subprocess
 import sys
 import textwrap
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from imutrack.drivers.logs import CsvLogWriter, csvlog, open_log, read_imutrack_csv
 from imutrack.orientation.sample import Sample, SampleBatch, Vec3
 
-REPO = Path(__file__).resolve().parents[1]
 floats = st.floats(allow_nan=False, allow_infinity=False, width=64)
 vec = st.tuples(floats, floats, floats)
 
@@ -35,7 +34,10 @@ def samples(n, acc=True, mag=True):
 
 @settings(max_examples=150, deadline=None)
 @given(
-    rows=st.lists(st.tuples(vec, st.none() | vec, st.none() | vec, st.none() | st.tuples(floats, floats, floats, floats)), min_size=1, max_size=8),
+    rows=st.lists(
+        st.tuples(vec, st.none() | vec, st.none() | vec, st.none() | st.tuples(floats, floats, floats, floats)),
+        min_size=1, max_size=8,
+    ),
     t0=floats,
 )
 def test_round_trip_is_bit_exact(tmp_path_factory, rows, t0):
@@ -47,7 +49,7 @@ def test_round_trip_is_bit_exact(tmp_path_factory, rows, t0):
     rec = read_imutrack_csv(path)
     assert rec.batch.t.tolist() == ts.tolist()
     assert rec.batch.gyr.tolist() == [list(g) for g, _, _, _ in rows]
-    for k, (g, a, m, q) in enumerate(rows):
+    for k, (_, a, m, q) in enumerate(rows):
         for got, want in ((rec.batch.acc[k], a), (rec.batch.mag[k], m), (rec.reference[k], q)):
             if want is None:
                 assert np.isnan(got).all()
@@ -57,7 +59,8 @@ def test_round_trip_is_bit_exact(tmp_path_factory, rows, t0):
 
 def test_metadata_header_and_sensor_subset(tmp_path):
     path = tmp_path / "gyro.csv"
-    meta = {"device": "WT901", "protocol": "witmotion", "rate_hz": 200, "frame": "sensor", "start_time": "2026-12-12T08:00:00.000000Z"}
+    meta = {"device": "WT901", "protocol": "witmotion", "rate_hz": 200, "frame": "sensor",
+            "start_time": "2026-12-12T08:00:00.000000Z"}
     with CsvLogWriter(path, ("gyr",), meta) as w:
         w.write(Sample(0.5, Vec3(1.0, 2.0, 3.0)))
     lines = path.read_text().splitlines()
@@ -190,7 +193,6 @@ def test_close_reentered_during_flush_completes_the_file(tmp_path, monkeypatch):
 CHILD = textwrap.dedent(
     """
     import signal, sys
-    sys.path.insert(0, {repo!r})
     from imutrack.drivers.logs import CsvLogWriter
     from imutrack.orientation.sample import Sample, Vec3
 
@@ -219,7 +221,7 @@ CHILD = textwrap.dedent(
 def _run_child(tmp_path, mode, sig, rows_before_kill=300):
     path = tmp_path / f"{mode}.csv"
     child = subprocess.Popen(
-        [sys.executable, "-c", CHILD.format(repo=str(REPO), mode=mode, path=str(path))],
+        [sys.executable, "-c", CHILD.format(mode=mode, path=str(path))],
         stdout=subprocess.PIPE, text=True,
     )
     try:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from imutrack.drivers.logs import LogFormatError, open_log, read_imutrack_csv
 from imutrack.drivers.logs.detect import detect_format
 from imutrack.errors import UsageError
@@ -59,10 +60,13 @@ def test_missing_gyro_value_is_an_error(tmp_path):
 
 
 def test_short_row_in_the_middle_is_an_error(tmp_path):
-    expect_error(log(tmp_path, "0.0,0.1,0.2,0.3,0,0,9.81\n0.01,0.1,0.2\n0.02,0.1,0.2,0.3,0,0,9.81\n"), 5, "expected 7 fields, found 3")
+    expect_error(log(tmp_path, "0.0,0.1,0.2,0.3,0,0,9.81\n0.01,0.1,0.2\n0.02,0.1,0.2,0.3,0,0,9.81\n"), 5,
+                 "expected 7 fields, found 3")
 
 
-@pytest.mark.parametrize("tail", ["0.03,0.1,0.2", "0.03,0.1,0.2,0.3,0,0,9.8", "0.03,0.1,0.2,0.3,0,0,9.81\n0.04,0.1,0.2\n"])
+@pytest.mark.parametrize(
+    "tail", ["0.03,0.1,0.2", "0.03,0.1,0.2,0.3,0,0,9.8", "0.03,0.1,0.2,0.3,0,0,9.81\n0.04,0.1,0.2\n"]
+)
 def test_truncated_last_row_is_a_counted_skip(tmp_path, tail):
     rec = read_imutrack_csv(log(tmp_path, GOOD + tail))
     assert rec.metadata["skipped_rows"] == 1

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs import open_log
 from imutrack.drivers.logs.broad import read_broad
 from imutrack.drivers.logs.euroc import read_euroc
@@ -150,7 +151,7 @@ DIALECTS = [(",", "."), ("\t", "."), (";", "."), ("\t", ","), (";", ",")]
 
 def _phyphox_file(names, rows, sep, dec) -> str:
     def num(v):
-        return ("%.9E" % v).replace(".", dec)
+        return f"{v:.9E}".replace(".", dec)
 
     header = sep.join(f'"{n}"' for n in names)
     return header + "\n" + "".join(sep.join(num(v) for v in r) + "\n" for r in rows)
@@ -178,13 +179,17 @@ def _phyphox_export(folder: Path, sep: str, dec: str) -> Path:
     return folder
 
 
-@pytest.mark.parametrize("sep,dec", DIALECTS, ids=["comma", "tab", "semicolon", "tab-decimal-comma", "semicolon-decimal-comma"])
+@pytest.mark.parametrize(
+    "sep,dec", DIALECTS, ids=["comma", "tab", "semicolon", "tab-decimal-comma", "semicolon-decimal-comma"]
+)
 def test_phyphox_every_dialect(tmp_path, sep, dec):
     rec = open_log(zip_folder(_phyphox_export(tmp_path / "exp", sep, dec), tmp_path / "exp.zip"))
     assert rec.format == "phyphox"
     d = math.pi / 180
     np.testing.assert_array_equal(rec.batch.t, [0.0, 0.01, 0.02])
-    np.testing.assert_allclose(rec.batch.gyr, [[90 * d, -45 * d, 180 * d], [0, 7.314666669e-3 * d, 0], [-90 * d, 45 * d, -180 * d]], rtol=1e-15)
+    np.testing.assert_allclose(
+        rec.batch.gyr, [[90 * d, -45 * d, 180 * d], [0, 7.314666669e-3 * d, 0], [-90 * d, 45 * d, -180 * d]], rtol=1e-15
+    )
     np.testing.assert_array_equal(rec.batch.acc, [r[4:7] for r in PHY_ROWS])
     np.testing.assert_array_equal(rec.batch.mag, [r[7:10] for r in PHY_ROWS])
     assert rec.metadata["device"] == "Google Pixel 7"
@@ -200,7 +205,10 @@ def test_phyphox_single_raw_data_csv_in_rad_s():
 
 def test_phyphox_acceleration_in_g(tmp_path):
     f = tmp_path / "Raw Data.csv"
-    f.write_text('"Time (s)","Gyroscope x (rad/s)","Gyroscope y (rad/s)","Gyroscope z (rad/s)","Acceleration x (g)","Acceleration y (g)","Acceleration z (g)"\n0,0,0,0,0,0.5,1\n')
+    f.write_text(
+        '"Time (s)","Gyroscope x (rad/s)","Gyroscope y (rad/s)","Gyroscope z (rad/s)",'
+        '"Acceleration x (g)","Acceleration y (g)","Acceleration z (g)"\n0,0,0,0,0,0.5,1\n'
+    )
     rec = read_phyphox(f)
     np.testing.assert_array_equal(rec.batch.acc, [[0.0, 0.5 * G, G]])
 

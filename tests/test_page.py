@@ -6,6 +6,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.service.app import create_app
@@ -26,18 +27,21 @@ def test_page_shows_the_live_orientation(tmp_path):
     source = SimSource("random", spec=ImuSpec.ideal(), seed=5)
     tracker = Tracker(source, FusionFilter(mode="gyro"))
     with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
-        wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.frames > 10"), what="10 streamed frames")
+        wait_for(lambda: page_value(browser, "window.imutrack && window.imutrack.frames > 10"),
+                 what="10 streamed frames")
         # One evaluation, so that the document and the text shown are of the same frame.
         doc, text = page_value(
             browser,
-            "[window.imutrack.doc, ['qw', 'qx', 'qy', 'qz', 'yaw'].map((id) => document.getElementById(id).textContent)]",
+            "[window.imutrack.doc,"
+            " ['qw', 'qx', 'qy', 'qz', 'yaw'].map((id) => document.getElementById(id).textContent)]",
         )
         shown = {c: float(v) for c, v in zip("wxyz", text)}
         # What the page shows is the streamed document, rounded for display.
         for c in "wxyz":
             assert math.isclose(shown[c], doc["quaternion"][c], abs_tol=5e-6)
         q = np.array([doc["quaternion"][c] for c in "wxyz"])
-        truth = quat.multiply(quat.conjugate(source.profile.orientation(np.array([0.0]))), source.profile.orientation(np.array([doc["t"]])))
+        start = source.profile.orientation(np.array([0.0]))
+        truth = quat.multiply(quat.conjugate(start), source.profile.orientation(np.array([doc["t"]])))
         assert quat.angle_between(q, truth[0]) < 1e-9
         yaw = float(text[4].rstrip("\u00b0"))
         assert math.isclose(yaw, doc["euler_deg"]["yaw"], abs_tol=0.006)
@@ -54,7 +58,8 @@ def test_page_shows_the_live_orientation(tmp_path):
                         let n = 0; for (let i = 0; i < d.length; i += 4)
                           if (d[i] === 0x1d && d[i + 1] === 0x2b && d[i + 2] === 0x44) n++;
                         const back = [0x9a, 0xa3, 0xad]; let m = 0;
-                        for (let i = 0; i < d.length; i += 4) if (d[i] === back[0] && d[i+1] === back[1] && d[i+2] === back[2]) m++;
+                        for (let i = 0; i < d.length; i += 4)
+                          if (d[i] === back[0] && d[i+1] === back[1] && d[i+2] === back[2]) m++;
                         return n + m; })()""",
         )
         assert drawn > 1000

@@ -12,6 +12,7 @@ import urllib.request
 
 import numpy as np
 import pytest
+
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import (
     PhoneSensors,

@@ -6,6 +6,7 @@ import threading
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from imutrack.drivers.backoff import Backoff
 from imutrack.drivers.phone.merge import SensorMerger
 from imutrack.drivers.phone.stream import SampleStream, nanoseconds, real, vector3

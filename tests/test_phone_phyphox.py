@@ -6,6 +6,7 @@ import socket
 from urllib.parse import parse_qsl, urlsplit
 
 import pytest
+
 from imutrack.drivers.phone.phyphox import PhyphoxSource
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import PhoneSensors, PhyphoxEmulator

@@ -9,6 +9,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs.sensorlogger import read_sensorlogger
 from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 from imutrack.orientation import quaternion as quat
@@ -101,7 +102,8 @@ def test_signs_agree_with_the_export_reader(tmp_path, platform, standardised):
     for name, filename in files.items():
         rows = [e for e in body["payload"] if e["name"] == name]
         lines = ["time,seconds_elapsed,z,y,x"] + [
-            f"{e['time']},{(e['time'] - pusher.epoch_ns) / 1e9!r},{e['values']['z']!r},{e['values']['y']!r},{e['values']['x']!r}"
+            f"{e['time']},{(e['time'] - pusher.epoch_ns) / 1e9!r},"
+            f"{e['values']['z']!r},{e['values']['y']!r},{e['values']['x']!r}"
             for e in rows]
         (tmp_path / filename).write_text("\n".join(lines) + "\n")
     (tmp_path / "Metadata.csv").write_text(
@@ -149,7 +151,7 @@ def test_bad_entries_among_good_ones_are_counted():
     ]
     text = json.dumps({"sessionId": "s", "payload": [good] + bad + [
         {"name": "gyroscope", "time": T0 + 5_000_000, "values": xyz(0.2, 0.2, 0.2)}]})
-    nan = '{"name": "gyroscope", "time": %d, "values": {"x": NaN, "y": 0, "z": 0}}' % (T0 + 1)
+    nan = json.dumps({"name": "gyroscope", "time": T0 + 1, "values": {"x": math.nan, "y": 0, "z": 0}})
     text = text.replace('"payload": [', '"payload": [' + nan + ", ")
     source = SensorLoggerPushSource()
     result = source.accept(text)

@@ -2,10 +2,12 @@
 
 import itertools
 import json
+import math
 import socket
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import pytest
+
 from imutrack.drivers.phone.sensorserver import SensorServerSource, sensorserver_path
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import PhoneSensors, SensorServerEmulator
@@ -83,7 +85,8 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
         for message in bad:
             emulator.inject(message)
         emulator.inject('{"values": [1, 2, 3], "timestamp": 1, "type": "android.sensor.light"}')
-        emulator.inject('{"values": [NaN, 0, 0], "timestamp": %d, "type": "%s"}' % (emulator.timestamp_ns(10**4), gyro))
+        nan = {"values": [math.nan, 0, 0], "timestamp": emulator.timestamp_ns(10**4), "type": gyro}
+        emulator.inject(json.dumps(nan))
         emulator.inject(json.dumps({"values": [0, 0, 0], "timestamp": 0, "type": gyro}))  # far in the past
         wait_for(lambda: emulator.pending == 0 and source.status()["merge"]["out_of_order"] >= 1, "injected")
         count = len(run.samples)
@@ -117,7 +120,8 @@ def test_subscription_url_and_options():
     assert '"' not in path and "[" not in path  # encoded
     source = SensorServerSource("phone.local", 8080, sensors=("gyr", "acc"))
     assert source.name == "sensorserver://phone.local:8080"
-    assert json.loads(unquote(source.url.split("types=")[1])) == ["android.sensor.gyroscope", "android.sensor.accelerometer"]
+    types = json.loads(unquote(source.url.split("types=")[1]))
+    assert types == ["android.sensor.gyroscope", "android.sensor.accelerometer"]
     assert source.sensors == {"gyr", "acc"}
     for bad in ({"port": 0}, {"port": 70000}, {"port": "8080"}, {"sensors": ("acc",)}, {"sensors": ("gyr", "light")}):
         with pytest.raises(ValueError):

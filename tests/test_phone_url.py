@@ -1,6 +1,7 @@
 """Phone source URLs."""
 
 import pytest
+
 from imutrack.drivers.phone.phyphox import PhyphoxSource
 from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 from imutrack.drivers.phone.sensorserver import SensorServerSource

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from imutrack.drivers.protocols import PROTOCOLS, encoder, make_parser
 from imutrack.orientation.sample import Sample, Vec3
 

@@ -10,6 +10,7 @@ import math
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from imutrack.drivers.protocols import PROTOCOLS, encoder, make_parser
 from imutrack.orientation.sample import Sample, Vec3
 

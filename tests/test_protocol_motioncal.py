@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from imutrack.drivers.protocols.motioncal import MotionCalParser, encode
 from imutrack.orientation.sample import Sample, Vec3
 

@@ -6,6 +6,7 @@ import operator
 import re
 
 import pytest
+
 from imutrack.drivers.protocols import imuline
 from imutrack.drivers.protocols.imuline import ImuLineParser
 from imutrack.drivers.protocols.text import TextParser

@@ -4,6 +4,7 @@ import functools
 import operator
 
 import pytest
+
 from imutrack.drivers.protocols.vectornav import VectorNavParser, encode
 from imutrack.orientation.sample import Sample, Vec3
 

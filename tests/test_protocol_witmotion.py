@@ -6,9 +6,10 @@ from datetime import datetime
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
+
 from imutrack.drivers.protocols.witmotion import WitMotionParser, decode_frame, encode
 from imutrack.orientation.sample import Sample, Vec3
-from scipy.spatial.transform import Rotation
 
 G = 9.80665
 REAL_ACC = bytes.fromhex("5551440593FEF0F96D11E7")

@@ -3,6 +3,7 @@
 import math
 
 import pytest
+
 from imutrack.drivers.protocols.ximu3 import XImu3Parser, encode
 from imutrack.orientation.sample import Sample, Vec3
 

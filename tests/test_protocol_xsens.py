@@ -3,6 +3,7 @@
 import struct
 
 import pytest
+
 from imutrack.drivers.protocols.xsens import XsensParser, build_message, encode
 from imutrack.orientation.sample import Sample, Vec3
 

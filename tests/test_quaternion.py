@@ -8,11 +8,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-from imutrack.orientation import quaternion as quat
 from scipy.spatial.transform import Rotation, Slerp
 
+from imutrack.orientation import quaternion as quat
+
 ONE = np.array([1.0, 0, 0, 0])
-I = np.array([0.0, 1, 0, 0])
+I = np.array([0.0, 1, 0, 0])  # noqa: E741 - the unit quaternions are i, j, k
 J = np.array([0.0, 0, 1, 0])
 K = np.array([0.0, 0, 0, 1])
 

@@ -6,6 +6,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs import CsvLogWriter, Recording
 from imutrack.drivers.replay import ReplaySource, parse_replay_url
 from imutrack.drivers.source import Source
@@ -170,7 +171,8 @@ def test_parse_replay_url():
     assert parse_replay_url("replay://x.hdf5?speed=max&loop=0&sort=yes&format=broad") == {
         "path_or_recording": "x.hdf5", "speed": "max", "loop": False, "sort": True, "format": "broad",
     }
-    for bad in ("serial:/dev/ttyUSB0", "replay:", "replay:f?speed=-1", "replay:f?speed=abc", "replay:f?loop=maybe", "replay:f?colour=red"):
+    for bad in ("serial:/dev/ttyUSB0", "replay:", "replay:f?speed=-1", "replay:f?speed=abc", "replay:f?loop=maybe",
+                "replay:f?colour=red"):
         with pytest.raises(ValueError):
             parse_replay_url(bad)
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator.profiles import ConstantRate
 from support import IMUTRACK
@@ -69,20 +70,28 @@ def distance_to_truth_curve(q):
 
 
 def served(url):
-    doc = wait_for(lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > 0 else None)(get_json(url + "/orientation")), what="an estimate")
+    doc = wait_for(
+        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > 0 else None)(get_json(url + "/orientation")),
+        what="an estimate",
+    )
     return doc, np.array([doc["quaternion"][c] for c in "wxyz"])
 
 
 @pytest.mark.parametrize("protocol", sorted(PROTOCOLS))
 def test_simulated_device_on_a_pty_is_served_correctly(protocol):
     encoder_options, url_options = PROTOCOLS[protocol]
-    sim = launch("simulate", "--profile", "constant", "--ideal", "--protocol", protocol, "--pty", *[f"--option={o}" for o in encoder_options])
+    sim = launch("simulate", "--profile", "constant", "--ideal", "--protocol", protocol, "--pty",
+                 *[f"--option={o}" for o in encoder_options])
     server = None
     try:
         pty = first_match(sim, r"device at [\d.]+ Hz on (\S+)")
-        server = launch("serve", "--source", f"serial://{pty}?protocol={protocol}{url_options}", "--mode", "marg", "--port", 0)
+        server = launch("serve", "--source", f"serial://{pty}?protocol={protocol}{url_options}", "--mode", "marg",
+                        "--port", 0)
         url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
-        wait_for(lambda: get_json(url + "/orientation")[0] == 200 and get_json(url + "/orientation")[1]["samples"] > 200, what="200 samples")
+        wait_for(
+            lambda: get_json(url + "/orientation")[0] == 200 and get_json(url + "/orientation")[1]["samples"] > 200,
+            what="200 samples",
+        )
         first, q1 = served(url)
         wait_for(lambda: get_json(url + "/orientation")[1]["t"] > first["t"] + 0.5, what="half a second more")
         second, q2 = served(url)
@@ -114,7 +123,10 @@ def test_auto_detects_the_protocol():
         server = launch("serve", "--source", f"serial://{pty}", "--port", 0)
         url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
         served(url)
-        health = wait_for(lambda: (lambda h: h if h["source"]["protocol"] == "vectornav" else None)(get_json(url + "/health")[1]), what="detection")
+        health = wait_for(
+            lambda: (lambda h: h if h["source"]["protocol"] == "vectornav" else None)(get_json(url + "/health")[1]),
+            what="detection",
+        )
     finally:
         if server is not None:
             stop(server)
@@ -133,15 +145,23 @@ def test_unplug_and_replug(tmp_path):
         url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
         before, _ = served(url)
         stop(sim)  # unplug
-        unplugged = wait_for(lambda: (lambda h: h if not h["source"]["connected"] else None)(get_json(url + "/health")[1]), what="disconnected")
+        unplugged = wait_for(
+            lambda: (lambda h: h if not h["source"]["connected"] else None)(get_json(url + "/health")[1]),
+            what="disconnected",
+        )
         assert unplugged["live"] is False and unplugged["source"]["last_error"]
         wait_for(lambda: get_json(url + "/health")[1]["source"]["reconnect_attempts"] >= 2, what="reconnect attempts")
         sim = launch("simulate", "--profile", "constant", "--ideal", "--pty", "--link", link)  # replug
         first_match(sim, r"on (\S+)")
         replugged = wait_for(
-            lambda: (lambda h: h if h["live"] and h["source"]["reconnects"] >= 1 else None)(get_json(url + "/health")[1]), what="live again"
+            lambda: (lambda h: h if h["live"] and h["source"]["reconnects"] >= 1 else None)(
+                get_json(url + "/health")[1]),
+            what="live again",
         )
-        after = wait_for(lambda: (lambda d: d if d["samples"] > before["samples"] + 50 else None)(get_json(url + "/orientation")[1]), what="new samples")
+        after = wait_for(
+            lambda: (lambda d: d if d["samples"] > before["samples"] + 50 else None)(get_json(url + "/orientation")[1]),
+            what="new samples",
+        )
     finally:
         if server is not None:
             stop(server)
@@ -157,7 +177,8 @@ def test_record_raw_capture_replays_through_the_parser(tmp_path):
     try:
         pty = first_match(sim, r"on (\S+)")
         status = subprocess.run(
-            [IMUTRACK, "record", "--source", f"serial://{pty}?protocol=imutrack", "--duration", "1.5", "-o", str(log), "--raw", str(raw)],
+            [IMUTRACK, "record", "--source", f"serial://{pty}?protocol=imutrack", "--duration", "1.5", "-o", str(log),
+             "--raw", str(raw)],
             cwd=REPO, capture_output=True, text=True, timeout=60,
         )
     finally:

@@ -1,9 +1,11 @@
 """SerialSource over real pseudo-terminals (no mocks), and serial:// URL parsing."""
 
+import contextlib
 import os
 import tty
 
 import pytest
+
 from imutrack.drivers.protocols import encoder
 from imutrack.drivers.serial_source import PortOpenError, SerialSource, open_port
 from imutrack.drivers.url import parse_serial_url
@@ -25,10 +27,8 @@ class Pty:
 
     def close(self):
         for fd in (self.master, self.slave):
-            try:
+            with contextlib.suppress(OSError):
                 os.close(fd)
-            except OSError:
-                pass
 
 
 @pytest.fixture

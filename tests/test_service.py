@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample, Vec3
@@ -46,7 +47,8 @@ def test_served_orientation_follows_the_simulated_truth():
     for doc in (first, second):
         q = np.array([doc["quaternion"][c] for c in "wxyz"])
         assert math.isclose(np.linalg.norm(q), 1.0, abs_tol=1e-12)
-        truth = quat.multiply(quat.conjugate(source.profile.orientation(np.array([0.0]))), source.profile.orientation(np.array([doc["t"]])))
+        start = source.profile.orientation(np.array([0.0]))
+        truth = quat.multiply(quat.conjugate(start), source.profile.orientation(np.array([doc["t"]])))
         assert quat.angle_between(q, truth[0]) < 1e-9
         yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q))
         e = doc["euler_deg"]
@@ -108,7 +110,8 @@ def test_huge_readings_through_every_estimator_mode_keep_the_service_running():
     big = Vec3(1e300, -1e300, 1e300)
     samples = [Sample(0.01 * k, Vec3(0.1, 0.0, 0.0), Vec3(0.0, 0.0, 9.81), Vec3(20.0, 0.0, -40.0)) for k in range(50)]
     samples += [Sample(0.5 + 0.01 * k, big, big, big) for k in range(10)]
-    samples += [Sample(0.6 + 0.01 * k, Vec3(0.1, 0.0, 0.0), Vec3(0.0, 0.0, 9.81), Vec3(20.0, 0.0, -40.0)) for k in range(50)]
+    samples += [Sample(0.6 + 0.01 * k, Vec3(0.1, 0.0, 0.0), Vec3(0.0, 0.0, 9.81), Vec3(20.0, 0.0, -40.0))
+                for k in range(50)]
     tracker.process(samples)
     doc = json.loads(tracker.state.json_bytes)
     assert all(math.isfinite(doc["quaternion"][c]) for c in "wxyz")
@@ -176,7 +179,8 @@ def test_imutrack_serve_command():
         match = re.search(r"http://127\.0\.0\.1:(\d+)", line)
         assert match, line + process.stderr.read()
         url = match.group(0)
-        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="first estimate")
+        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")),
+                        what="first estimate")
         assert set(body) >= {"t", "quaternion", "euler_deg", "frame", "source", "samples", "rate_hz"}
         assert body["source"] == "sim"
     finally:
@@ -205,18 +209,23 @@ def post(url: str, method: str = "POST") -> tuple[int, dict]:
 
 
 def test_marg_estimate_is_absolute_and_tare_and_reset_work():
-    """Noisy simulated sensors at rest, tilted: marg converges to the true ENU orientation; tare/reset re-reference it."""
+    """Noisy simulated sensors at rest, tilted: marg converges to the true ENU orientation; tare/reset
+    re-reference it."""
     from imutrack.simulator.profiles import Static
 
     q_true = quat.from_euler_zyx([0.8, -0.3, 0.5])  # yaw 46 deg, pitch -17, roll 29
     source = SimSource(Static(q_true), rate_hz=200.0, seed=1, speed=8.0)
     tracker = Tracker(source, FusionFilter())
     with running_server(create_app(tracker)) as url:
-        doc = wait_for(lambda: (lambda r: r[1] if r[0] == 200 and r[1]["t"] > 5.0 else None)(get_json(url + "/orientation")), what="5 s of data")
+        doc = wait_for(
+            lambda: (lambda r: r[1] if r[0] == 200 and r[1]["t"] > 5.0 else None)(get_json(url + "/orientation")),
+            what="5 s of data",
+        )
         q = np.array([doc["quaternion"][c] for c in "wxyz"])
         assert doc["mode"] == "marg" and "heading absolute" in doc["absolute"]
         assert math.degrees(quat.angle_between(q, q_true)) < 1.0
-        assert set(doc["diagnostics"]) == {"gyro_bias_rad_s", "gyro_bias_sigma_rad_s", "rest", "mag_disturbed", "acc_rejected"}
+        assert set(doc["diagnostics"]) == {"gyro_bias_rad_s", "gyro_bias_sigma_rad_s", "rest", "mag_disturbed",
+                                           "acc_rejected"}
 
         assert doc["frame"] == "ENU"
         status, tared = post(url + "/tare?kind=heading")
@@ -224,12 +233,15 @@ def test_marg_estimate_is_absolute_and_tare_and_reset_work():
         assert abs(tared["euler_deg"]["yaw"]) < 0.5
         assert math.isclose(tared["euler_deg"]["pitch"], doc["euler_deg"]["pitch"], abs_tol=0.5)
         status, full = post(url + "/tare?kind=full")
-        assert status == 200 and full["frame"] == "tare" and math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
+        assert status == 200 and full["frame"] == "tare"
+        assert math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
         assert post(url + "/tare?kind=sideways")[0] == 422
         status, cleared = post(url + "/tare", method="DELETE")
-        assert status == 200 and cleared["frame"] == "ENU" and math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
+        assert status == 200 and cleared["frame"] == "ENU"
+        assert math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
 
         status, _ = post(url + "/reset")
         assert status == 200
-        later = wait_for(lambda: (lambda d: d if d["t"] > doc["t"] + 2.0 else None)(get_json(url + "/orientation")[1]), what="after reset")
+        later = wait_for(lambda: (lambda d: d if d["t"] > doc["t"] + 2.0 else None)(get_json(url + "/orientation")[1]),
+                         what="after reset")
         assert math.degrees(quat.angle_between([later["quaternion"][c] for c in "wxyz"], q_true)) < 2.0

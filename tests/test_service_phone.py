@@ -11,6 +11,7 @@ import urllib.error
 import urllib.request
 
 import pytest
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.service.app import create_app
@@ -35,7 +36,8 @@ def phone():
 
 def served_attitude(url: str, minimum_samples: int = 400) -> dict:
     return wait_for(
-        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > minimum_samples else None)(get_json(url + "/orientation")),
+        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > minimum_samples else None)(
+            get_json(url + "/orientation")),
         what=f"{minimum_samples} samples",
     )
 

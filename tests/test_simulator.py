@@ -13,6 +13,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
 from imutrack.orientation import integrate_gyro
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator import (
@@ -26,7 +28,6 @@ from imutrack.simulator import (
     Static,
     make_profile,
 )
-from scipy.spatial.transform import Rotation
 
 RATE = 200.0
 G = 9.80665

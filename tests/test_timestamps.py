@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.timestamps import (
     DEFAULT_PERIOD,
     CounterUnwrapper,

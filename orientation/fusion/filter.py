@@ -85,7 +85,7 @@ class FusionFilter:
             raise ValueError(f"state was saved in mode {state.mode!r}, filter runs {self._requested!r}")
         self._s = list(state.values)
         self._c = coefficients(self.params, self._requested)
-        self._tare = tuple(state.tare)
+        self._tare = state.tare
 
     # --- estimation -------------------------------------------------------------
     def step(self, sample, dt: float) -> None:

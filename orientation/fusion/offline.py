@@ -34,7 +34,7 @@ from .kernel import run_online
 __all__ = ["run_offline", "smoothed_bias", "heading_time_constant", "reference_field", "combine"]
 
 
-def _reverse(t, gyr, acc, mag):
+def _reverse(t, gyr, acc, mag) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The log in reversed time. Gyro row k holds the rate over (t[k-1], t[k]], so reversed
     row j (time -t[N-1-j]) must carry -gyr[N-j], the rate over the interval it closes."""
     gyr_r = -np.concatenate((gyr[-1:], gyr[:0:-1]))

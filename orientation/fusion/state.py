@@ -42,7 +42,7 @@ class FusionState:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "FusionState":
+    def from_dict(cls, d: dict) -> FusionState:
         """Inverse of to_dict; raises ValueError on a missing or unknown field."""
         try:
             filt = d["filter"]
@@ -50,7 +50,7 @@ class FusionState:
             unknown = [name for name in filt if name not in STATE_FIELDS]
             if missing or unknown:
                 raise ValueError(f"state fields missing {missing} / unknown {unknown}")
-            return cls(str(d["mode"]), tuple(float(v) for v in d["tare"]),
-                       tuple(float(filt[name]) for name in STATE_FIELDS))
-        except (KeyError, TypeError) as exc:
+            w, x, y, z = (float(v) for v in d["tare"])
+            return cls(str(d["mode"]), (w, x, y, z), tuple(float(filt[name]) for name in STATE_FIELDS))
+        except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a FusionState dict: {exc}") from exc

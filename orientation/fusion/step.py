@@ -137,41 +137,94 @@ N_STATE = len(STATE_FIELDS)
 N_COEF = len(COEF_FIELDS)
 
 # Integer constants (numba freezes module globals at compile time).
-QG = _S["qg_w"]; QA = _S["qa_w"]; DELTA = _S["delta"]; B = _S["b_x"]; P = _S["p_xx"]
-ACC_MEAN = _S["acc_mean_x"]; ACC_TIME = _S["acc_time"]
-ACC_I = _S["acc_i_x"]; ACC_AGE = _S["acc_age"]; ALP = _S["alp_x_x1"]; RLP = _S["rlp_00_x1"]
-RBLP = _S["rblp_x_x1"]; ACC_RAW = _S["acc_raw_x"]; RG = _S["rg_x_x1"]; RA = _S["ra_x_x1"]
-REST_TIME = _S["rest_time"]; REST = _S["rest"]
-MAG_AGE = _S["mag_age"]; MAG_N = _S["mag_n"]; HEADING_VAR = _S["heading_var"]
-HEADING_AGE = _S["heading_age"]; HLP = _S["hlp_20"]
-NORM_LP = _S["norm_lp"]; DIP_LP = _S["dip_lp"]; REF_NORM = _S["ref_norm"]; REF_DIP = _S["ref_dip"]
-REF_STATE = _S["ref_state"]; UNDIST_T = _S["undisturbed_time"]; REJECT_T = _S["reject_time"]
-CAND_NORM = _S["cand_norm"]; CAND_DIP = _S["cand_dip"]; CAND_T = _S["cand_time"]
+QG = _S["qg_w"]
+QA = _S["qa_w"]
+DELTA = _S["delta"]
+B = _S["b_x"]
+P = _S["p_xx"]
+ACC_MEAN = _S["acc_mean_x"]
+ACC_TIME = _S["acc_time"]
+ACC_I = _S["acc_i_x"]
+ACC_AGE = _S["acc_age"]
+ALP = _S["alp_x_x1"]
+RLP = _S["rlp_00_x1"]
+RBLP = _S["rblp_x_x1"]
+ACC_RAW = _S["acc_raw_x"]
+RG = _S["rg_x_x1"]
+RA = _S["ra_x_x1"]
+REST_TIME = _S["rest_time"]
+REST = _S["rest"]
+MAG_AGE = _S["mag_age"]
+MAG_N = _S["mag_n"]
+HEADING_VAR = _S["heading_var"]
+HEADING_AGE = _S["heading_age"]
+HLP = _S["hlp_20"]
+NORM_LP = _S["norm_lp"]
+DIP_LP = _S["dip_lp"]
+REF_NORM = _S["ref_norm"]
+REF_DIP = _S["ref_dip"]
+REF_STATE = _S["ref_state"]
+UNDIST_T = _S["undisturbed_time"]
+REJECT_T = _S["reject_time"]
+CAND_NORM = _S["cand_norm"]
+CAND_DIP = _S["cand_dip"]
+CAND_T = _S["cand_time"]
 MAG_DIST = _S["mag_disturbed"]
-SEEN_GYR = _S["seen_gyr"]; SEEN_ACC = _S["seen_acc"]; SEEN_MAG = _S["seen_mag"]
-ACC_REJ = _S["acc_rejected"]; COEF_DT = _S["coef_dt"]
-N_SAMPLES = _S["n_samples"]; N_DT_BAD = _S["n_dt_bad"]; N_GYR_BAD = _S["n_gyr_bad"]
-N_ACC_MISSING = _S["n_acc_missing"]; N_ACC_INVALID = _S["n_acc_invalid"]
-N_ACC_REJECTED = _S["n_acc_rejected"]; N_MAG_MISSING = _S["n_mag_missing"]
-N_MAG_INVALID = _S["n_mag_invalid"]; N_MAG_REJECTED = _S["n_mag_rejected"]
+SEEN_GYR = _S["seen_gyr"]
+SEEN_ACC = _S["seen_acc"]
+SEEN_MAG = _S["seen_mag"]
+ACC_REJ = _S["acc_rejected"]
+COEF_DT = _S["coef_dt"]
+N_SAMPLES = _S["n_samples"]
+N_DT_BAD = _S["n_dt_bad"]
+N_GYR_BAD = _S["n_gyr_bad"]
+N_ACC_MISSING = _S["n_acc_missing"]
+N_ACC_INVALID = _S["n_acc_invalid"]
+N_ACC_REJECTED = _S["n_acc_rejected"]
+N_MAG_MISSING = _S["n_mag_missing"]
+N_MAG_INVALID = _S["n_mag_invalid"]
+N_MAG_REJECTED = _S["n_mag_rejected"]
 
-C_USE_ACC = _C["use_acc"]; C_USE_MAG = _C["use_mag"]; C_TAU_ACC = _C["tau_acc"]
-C_ACC_MIN = _C["acc_min_norm"]; C_ACC_DEV = _C["acc_max_dev"]; C_GRAVITY = _C["gravity"]
-C_ACC_HOLD = _C["acc_hold_time"]; C_TAU_MAG = _C["tau_mag"]; C_MAG_MIN = _C["mag_min_norm"]
+C_USE_ACC = _C["use_acc"]
+C_USE_MAG = _C["use_mag"]
+C_TAU_ACC = _C["tau_acc"]
+C_ACC_MIN = _C["acc_min_norm"]
+C_ACC_DEV = _C["acc_max_dev"]
+C_GRAVITY = _C["gravity"]
+C_ACC_HOLD = _C["acc_hold_time"]
+C_TAU_MAG = _C["tau_mag"]
+C_MAG_MIN = _C["mag_min_norm"]
 C_MAG_SOFT = _C["mag_soft_max"]
-C_MAG_CUR_TAU = _C["mag_current_tau"]; C_MAG_REF_TAU = _C["mag_ref_tau"]
-C_MAG_NORM_TH = _C["mag_norm_th"]; C_MAG_DIP_TH = _C["mag_dip_th"]
-C_MAG_MIN_UNDIST = _C["mag_min_undisturbed_time"]; C_MAG_MAX_REJ = _C["mag_max_rejection_time"]
-C_MAG_REJ_FACTOR = _C["mag_rejection_factor"]; C_MAG_NEW_T = _C["mag_new_time"]
-C_MAG_NEW_FIRST_T = _C["mag_new_first_time"]; C_MAG_NEW_GYR = _C["mag_new_min_gyr"]
-C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]; C_BIAS_FORGET = _C["bias_forgetting_time"]
-C_BIAS_DRIFT = _C["bias_sigma_drift"]; C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
-C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]; C_BIAS_CLIP = _C["bias_clip"]
-C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]; C_BIAS_EXTERNAL = _C["bias_external"]
-C_BIAS_MOTION = _C["bias_motion"]; C_REST_TAU = _C["rest_tau"]; C_REST_MIN_T = _C["rest_min_time"]
-C_REST_TH_GYR = _C["rest_th_gyr"]; C_REST_TH_ACC = _C["rest_th_acc"]; C_MAX_DT = _C["max_dt"]
-C_DT = _C["dt"]; C_ACC_BW = _C["acc_b0"]; C_REST_BW = _C["rest_b0"]
-C_BIAS_Q = _C["bias_q"]; C_BIAS_R_MOTION = _C["bias_r_motion"]; C_BIAS_R_REST = _C["bias_r_rest"]
+C_MAG_CUR_TAU = _C["mag_current_tau"]
+C_MAG_REF_TAU = _C["mag_ref_tau"]
+C_MAG_NORM_TH = _C["mag_norm_th"]
+C_MAG_DIP_TH = _C["mag_dip_th"]
+C_MAG_MIN_UNDIST = _C["mag_min_undisturbed_time"]
+C_MAG_MAX_REJ = _C["mag_max_rejection_time"]
+C_MAG_REJ_FACTOR = _C["mag_rejection_factor"]
+C_MAG_NEW_T = _C["mag_new_time"]
+C_MAG_NEW_FIRST_T = _C["mag_new_first_time"]
+C_MAG_NEW_GYR = _C["mag_new_min_gyr"]
+C_BIAS_SIGMA_INIT = _C["bias_sigma_init"]
+C_BIAS_FORGET = _C["bias_forgetting_time"]
+C_BIAS_DRIFT = _C["bias_sigma_drift"]
+C_BIAS_MOTION_SIGMA = _C["bias_sigma_motion"]
+C_BIAS_REST_SIGMA = _C["bias_sigma_rest"]
+C_BIAS_CLIP = _C["bias_clip"]
+C_BIAS_MAG_SIGMA = _C["bias_sigma_mag"]
+C_BIAS_EXTERNAL = _C["bias_external"]
+C_BIAS_MOTION = _C["bias_motion"]
+C_REST_TAU = _C["rest_tau"]
+C_REST_MIN_T = _C["rest_min_time"]
+C_REST_TH_GYR = _C["rest_th_gyr"]
+C_REST_TH_ACC = _C["rest_th_acc"]
+C_MAX_DT = _C["max_dt"]
+C_DT = _C["dt"]
+C_ACC_BW = _C["acc_b0"]
+C_REST_BW = _C["rest_b0"]
+C_BIAS_Q = _C["bias_q"]
+C_BIAS_R_MOTION = _C["bias_r_motion"]
+C_BIAS_R_REST = _C["bias_r_rest"]
 C_BIAS_R_MAG = _C["bias_r_mag"]
 
 # Relative heading variance (1/s) standing for "unknown": the next reading sets the heading.
@@ -540,7 +593,12 @@ def kalman_update_direct(s, yx, yy, yz, r):
     m12 = b_ * c_ - a * e
     m22 = a * d - b_ * b_
     det = a * m00 + b_ * m01 + c_ * m02
-    m00 /= det; m01 /= det; m02 /= det; m11 /= det; m12 /= det; m22 /= det
+    m00 /= det
+    m01 /= det
+    m02 /= det
+    m11 /= det
+    m12 /= det
+    m22 /= det
     k00 = pxx * m00 + pxy * m01 + pxz * m02
     k01 = pxx * m01 + pxy * m11 + pxz * m12
     k02 = pxx * m02 + pxy * m12 + pxz * m22
@@ -779,9 +837,8 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
     if not (dt >= 0.0 and dt <= c[C_MAX_DT]):
         s[N_DT_BAD] += 1.0
         dt = 0.0
-    if dt > 0.0:
-        if abs(dt - s[COEF_DT]) > DT_TOLERANCE * dt:
-            s[COEF_DT] = dt
+    if dt > 0.0 and abs(dt - s[COEF_DT]) > DT_TOLERANCE * dt:
+        s[COEF_DT] = dt
     if s[COEF_DT] > 0.0 and c[C_DT] != s[COEF_DT]:
         refresh(c, s[COEF_DT])
     gyr_ok = plausible3(gx, gy, gz, GYR_LIMIT)

@@ -13,7 +13,8 @@ from imutrack.orientation.sample import Sample
 
 #: The installed ``imutrack`` console script (beside this interpreter in a virtual environment):
 #: the suite runs the command as a user would, never the checkout's modules.
-IMUTRACK = str(Path(sys.executable).with_name("imutrack")) if Path(sys.executable).with_name("imutrack").exists() else shutil.which("imutrack")
+_BESIDE_PYTHON = Path(sys.executable).with_name("imutrack")
+IMUTRACK = str(_BESIDE_PYTHON) if _BESIDE_PYTHON.exists() else shutil.which("imutrack")
 
 #: The BROAD recordings (../shared/broad beside the checkout), where they exist: CI has them, a
 #: fresh machine may not, so tests that read them take the ``broad_trials`` fixture (conftest.py).

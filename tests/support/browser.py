@@ -97,7 +97,7 @@ class Browser:
         self._process.stderr.close()
         self._profile.cleanup()
 
-    def __enter__(self) -> "Browser":
+    def __enter__(self) -> Browser:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -8,6 +8,7 @@ the earth vectors seen in the sensor frame: acc = q* (g e_z + a_lin) q, mag = q*
 from __future__ import annotations
 
 import numpy as np
+
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import SampleBatch

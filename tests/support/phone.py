@@ -7,11 +7,13 @@ the emulator's bookkeeping.
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import threading
 import time
 
 import numpy as np
+
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.phone import (
@@ -107,10 +109,8 @@ class FreezingProxy:
             except OSError:
                 break
         for s in (src, dst):
-            try:
+            with contextlib.suppress(OSError):
                 s.shutdown(socket.SHUT_RDWR)
-            except OSError:
-                pass
 
     def close(self):
         self._stop.set()
