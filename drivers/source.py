@@ -8,6 +8,11 @@ not be accepted (the service's buffer was full); the source counts that as a dro
 Samples are in imutrack units (s, rad/s, m/s^2, uT; see orientation.sample), with
 ``t`` on the source's own clock. ``status()`` must be cheap and thread-safe: it is
 read by the HTTP health endpoint while ``run`` is going.
+
+A ``PushSource`` opens no connection of its own: the device sends its data to the
+service (an HTTP POST to ``/push/<push_path>``), which hands each request body to
+``accept``. The service mounts that endpoint only when its source is a PushSource, so
+it needs to know no driver class.
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ from typing import Callable
 
 from imutrack.orientation.sample import Sample
 
-__all__ = ["Sink", "Source"]
+__all__ = ["PushSource", "Sink", "Source"]
 
 Sink = Callable[[Sample], bool]
 
@@ -51,3 +56,25 @@ class Source(ABC):
     @abstractmethod
     def status(self) -> dict:
         """A JSON-serialisable snapshot: at least {"live": bool}; counters, last error."""
+
+
+class PushSource(Source):
+    """A source whose data is pushed to the service: ``accept(body)`` takes one request body.
+
+    ``push_path``: the endpoint's name, one URL path segment: the service receives the
+    pushes at ``POST /push/<push_path>``.
+    """
+
+    push_path: str
+
+    @abstractmethod
+    def accept(self, body: bytes) -> dict:
+        """Validate and queue one pushed body; thread-safe, never raises for bad input.
+
+        Returns {"ok": bool, "error": None | "bad_body" | "queue_full", "reason": str | None,
+        "accepted": n, "rejected": n, "ignored": n}: ``bad_body`` when the body is not what
+        the device sends (an HTTP endpoint answers 400), ``queue_full`` when it was refused
+        because ``run`` is not keeping up (503); ``reason`` the one-line why (or the first bad
+        entry of a good body); the counts of entries queued, skipped as bad, and of sensors
+        not used.
+        """

@@ -12,13 +12,15 @@ from collections import deque
 
 from imutrack.orientation.sample import Sample
 
+from .settings import DEFAULTS
+
 __all__ = ["SampleBuffer"]
 
 
 class SampleBuffer:
     """FIFO of at most ``capacity`` samples; overflow refused and counted."""
 
-    def __init__(self, capacity: int = 8192) -> None:
+    def __init__(self, capacity: int = DEFAULTS.buffer_capacity) -> None:
         if capacity < 1:
             raise ValueError("capacity must be >= 1")
         self.capacity = capacity

@@ -1,12 +1,13 @@
 """The ``imutrack`` command: one entry point, a subcommand per job.
 
-    imutrack serve     [--source URL] [--mode auto] [--host 127.0.0.1] [--port 8000]
+    imutrack serve     [--source URL] [--mode auto] [--params FILE] [--host 127.0.0.1] [--port 8000] ...
     imutrack simulate  [--profile random] [--protocol P --pty | --output LOG.csv]
     imutrack record    --source URL -o LOG.csv [--duration S] [--raw CAPTURE.bin]
-    imutrack estimate  LOG -o OUT.csv [--mode auto] [--offline] [--compare] [--plot PNG]
+    imutrack estimate  LOG -o OUT.csv [--mode auto] [--params FILE] [--offline] [--compare] [--plot PNG]
 
-Source URLs are listed in service.sources. Errors are one line on stderr and exit
-status 2; a requested stop (Ctrl-C, SIGTERM) exits with status 0.
+Source URLs are listed in service.sources; the settings of serve (each flag also an
+IMUTRACK_* environment variable) in service.settings. Errors are one line on stderr and
+exit status 2; a requested stop (Ctrl-C, SIGTERM) exits with status 0.
 """
 
 from __future__ import annotations

@@ -2,6 +2,7 @@
 
 ``OrientationState.render`` turns the estimator's output into the JSON document that
 ``GET /orientation`` returns, as bytes, so a request only hands over a reference.
+Its model, for the OpenAPI document and the tests, is service.api.models.OrientationModel.
 
 Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
 
@@ -50,7 +51,7 @@ class OrientationState:
         source: str,
         samples: int,
         rate_hz: float | None,
-        diagnostics: dict | None = None,
+        diagnostics: dict,
     ) -> "OrientationState":
         """Build the document of one estimate; ``diagnostics`` as FusionFilter.diagnostics() gives them."""
         w, x, y, z = q
@@ -65,13 +66,12 @@ class OrientationState:
             "source": source,
             "samples": samples,
             "rate_hz": None if rate_hz is None else round(rate_hz, 3),
-        }
-        if diagnostics is not None:
-            document["diagnostics"] = {
+            "diagnostics": {
                 "gyro_bias_rad_s": list(diagnostics["bias"]),
                 "gyro_bias_sigma_rad_s": list(diagnostics["bias_sigma"]),
                 "rest": diagnostics["rest"],
                 "mag_disturbed": diagnostics["mag_disturbed"],
                 "acc_rejected": diagnostics["acc_rejected"],
-            }
+            },
+        }
         return cls(t, q, samples, json.dumps(document, allow_nan=False).encode())

@@ -24,6 +24,7 @@ from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
+from .settings import DEFAULTS
 from .state import OrientationState
 
 __all__ = ["Estimator", "Tracker"]
@@ -60,13 +61,14 @@ class Estimator(Protocol):
 class Tracker:
     """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
 
-    #: A source that has delivered nothing for this long (s) is reported as not live.
-    STALE_AFTER_S = 1.0
-
-    def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = 8192) -> None:
+    def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
+                 stale_after_s: float = DEFAULTS.stale_after_s) -> None:
+        """buffer_capacity: samples queued for the estimator; stale_after_s: a source that has
+        delivered nothing for this long (s) is reported as not live (service.settings)."""
         self.source = source
         self.estimator = estimator
         self.buffer = SampleBuffer(buffer_capacity)
+        self.stale_after_s = stale_after_s
         rate = source.nominal_rate_hz
         nominal_period = 1.0 / rate if rate is not None and math.isfinite(rate) and rate > 0.0 else None
         self.clock = StepClock(nominal_period, max_gap_s=estimator.params.max_dt)
@@ -183,7 +185,7 @@ class Tracker:
         """Liveness and every counter, JSON-serialisable."""
         source_status = self.source.status()
         age = None if self._last_sample_monotonic is None else time.monotonic() - self._last_sample_monotonic
-        live = bool(source_status.get("live")) and age is not None and age < self.STALE_AFTER_S
+        live = bool(source_status.get("live")) and age is not None and age < self.stale_after_s
         clock = self.clock.counters()
         dropped = {
             "buffer_overflow": self.buffer.overflowed,

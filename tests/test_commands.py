@@ -12,29 +12,16 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import fuse
 from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.profiles import make_profile
-from support import IMUTRACK
+from support import IMUTRACK, read_estimate
+from support import run_imutrack as imutrack
 from support.serving import get_json, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 
-def imutrack(*args, timeout=120):
-    """Run ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
-    result = subprocess.run([IMUTRACK, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout)
-    return result.returncode, result.stdout, result.stderr
-
-
 def start(*args):
     return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def read_estimate(path):
-    """The estimate CSV as a user reads it with numpy: '#' lines, then the named columns."""
-    with open(path) as f:
-        comments = sum(1 for line in f if line.startswith("#"))
-    data = np.genfromtxt(path, delimiter=",", skip_header=comments, names=True)
-    return data, np.stack([data[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
 
 
 def test_simulate_log_then_estimate_and_compare(tmp_path):

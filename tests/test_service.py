@@ -5,7 +5,6 @@ import math
 import re
 import signal
 import subprocess
-import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -19,8 +18,8 @@ from imutrack.service.sources import SourceUrlError, open_source
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.source import SimSource
-from support import IMUTRACK, SilentSource
-from support.serving import get_json, running_server, wait_for
+from support import IMUTRACK, FailingFilter, SilentSource
+from support.serving import get_json, post_json, running_server, wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -28,7 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 def test_orientation_is_503_before_the_first_sample():
     with running_server(create_app(Tracker(SilentSource(), FusionFilter(mode="gyro")))) as url:
         status, body = get_json(url + "/orientation")
-        assert status == 503 and "no sample" in body["detail"]
+        assert status == 503 and body["error"] == "no_estimate" and "no sample" in body["message"]
         status, health = get_json(url + "/health")
         assert status == 200 and health["live"] is False and health["samples"]["received"] == 0
 
@@ -118,13 +117,7 @@ def test_huge_readings_through_every_estimator_mode_keep_the_service_running():
 
 
 def test_an_estimator_failure_is_reported_and_the_service_goes_on():
-    class Broken(FusionFilter):
-        def step(self, sample, dt):
-            if sample.t == 0.02:
-                raise ZeroDivisionError("boom")
-            super().step(sample, dt)
-
-    tracker = Tracker(SilentSource(), Broken())
+    tracker = Tracker(SilentSource(), FailingFilter())
     tracker.process([Sample(0.01 * k, Vec3(0.0, 0.0, 0.1)) for k in range(5)])
     tracker.process([Sample(0.1 + 0.01 * k, Vec3(0.0, 0.0, 0.1)) for k in range(5)])
     health = tracker.health()
@@ -195,15 +188,6 @@ def test_serve_refuses_a_bad_source_clearly():
     assert result.returncode == 2 and "unknown source kind" in result.stderr and "Traceback" not in result.stderr
 
 
-def post(url: str, method: str = "POST") -> tuple[int, dict]:
-    request = urllib.request.Request(url, method=method, data=b"")
-    try:
-        with urllib.request.urlopen(request, timeout=10) as response:
-            return response.status, json.loads(response.read())
-    except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read())
-
-
 def test_marg_estimate_is_absolute_and_tare_and_reset_work():
     """Noisy simulated sensors at rest, tilted: marg converges to the true ENU orientation; tare/reset re-reference it."""
     from imutrack.simulator.profiles import Static
@@ -219,17 +203,17 @@ def test_marg_estimate_is_absolute_and_tare_and_reset_work():
         assert set(doc["diagnostics"]) == {"gyro_bias_rad_s", "gyro_bias_sigma_rad_s", "rest", "mag_disturbed", "acc_rejected"}
 
         assert doc["frame"] == "ENU"
-        status, tared = post(url + "/tare?kind=heading")
+        status, tared = post_json(url + "/tare?kind=heading")
         assert status == 200 and tared["frame"] == "ENU, heading tared"
         assert abs(tared["euler_deg"]["yaw"]) < 0.5
         assert math.isclose(tared["euler_deg"]["pitch"], doc["euler_deg"]["pitch"], abs_tol=0.5)
-        status, full = post(url + "/tare?kind=full")
+        status, full = post_json(url + "/tare?kind=full")
         assert status == 200 and full["frame"] == "tare" and math.degrees(quat.angle_between([full["quaternion"][c] for c in "wxyz"], [1, 0, 0, 0])) < 0.5
-        assert post(url + "/tare?kind=sideways")[0] == 422
-        status, cleared = post(url + "/tare", method="DELETE")
+        assert post_json(url + "/tare?kind=sideways")[0] == 422
+        status, cleared = post_json(url + "/tare", method="DELETE")
         assert status == 200 and cleared["frame"] == "ENU" and math.degrees(quat.angle_between([cleared["quaternion"][c] for c in "wxyz"], q_true)) < 1.0
 
-        status, _ = post(url + "/reset")
+        status, _ = post_json(url + "/reset")
         assert status == 200
         later = wait_for(lambda: (lambda d: d if d["t"] > doc["t"] + 2.0 else None)(get_json(url + "/orientation")[1]), what="after reset")
         assert math.degrees(quat.angle_between([later["quaternion"][c] for c in "wxyz"], q_true)) < 2.0

@@ -5,10 +5,7 @@ marg estimate must find q_true itself: the accelerometer and magnetometer units,
 and pairing with the gyro all have to be right for that.
 """
 
-import json
 import math
-import urllib.error
-import urllib.request
 
 import pytest
 from imutrack.orientation import quaternion as quat
@@ -24,7 +21,7 @@ from imutrack.simulator.phone import (
     SensorServerEmulator,
 )
 from imutrack.simulator.profiles import Static
-from support.serving import get_json, running_server, wait_for
+from support.serving import get_json, post_json, running_server, wait_for
 
 Q_TRUE = quat.from_euler_zyx([-2.0, 0.4, -0.6])
 
@@ -59,15 +56,6 @@ def test_phone_apps_the_service_connects_to(app):
     assert health["source"]["connected"] is True and health["samples"]["dropped_total"] == 0
 
 
-def post(url: str, body: bytes) -> tuple[int, dict]:
-    request = urllib.request.Request(url, data=body, method="POST", headers={"Content-Type": "application/json"})
-    try:
-        with urllib.request.urlopen(request, timeout=10) as response:
-            return response.status, json.loads(response.read())
-    except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read())
-
-
 def test_sensor_logger_pushes_to_the_service():
     tracker = Tracker(open_source("sensorlogger:?platform=android"), FusionFilter())
     with running_server(create_app(tracker)) as url:
@@ -76,7 +64,7 @@ def test_sensor_logger_pushes_to_the_service():
             doc = served_attitude(url)
         finally:
             pusher.stop()
-        status, answer = post(url + "/push/sensorlogger", b"{not json")
+        status, answer = post_json(url + "/push/sensorlogger", b"{not json")
         assert status == 400 and answer["error"] == "bad_body"
         _, health = get_json(url + "/health")
     assert doc["mode"] == "marg" and doc["source"] == "sensorlogger"
@@ -84,12 +72,14 @@ def test_sensor_logger_pushes_to_the_service():
     assert health["source"]["bad_batches"] == 1 and health["source"]["batches"] > 5
 
 
-def test_push_endpoint_refuses_when_the_source_is_not_sensor_logger():
+def test_push_endpoint_exists_only_while_a_push_source_runs():
     from support import SilentSource
 
     with running_server(create_app(Tracker(SilentSource(), FusionFilter()))) as url:
-        status, answer = post(url + "/push/sensorlogger", b'{"payload": []}')
-    assert status == 409 and answer["error"] == "not_sensorlogger"
+        status, answer = post_json(url + "/push/sensorlogger", b'{"payload": []}')
+        _, openapi = get_json(url + "/openapi.json")
+    assert status == 404 and answer["error"] == "not_found" and "/push/sensorlogger" in answer["message"]
+    assert not any(path.startswith("/push") for path in openapi["paths"])
 
 
 @pytest.mark.parametrize("bad", ["sensorserver://", "phyphox://host:notaport", "sensorlogger:?platform=windows"])
@@ -101,5 +91,5 @@ def test_bad_phone_urls_are_clear_errors(bad):
 def test_push_endpoint_refuses_an_oversized_batch():
     tracker = Tracker(open_source("sensorlogger:"), FusionFilter())
     with running_server(create_app(tracker)) as url:
-        status, answer = post(url + "/push/sensorlogger", b" " * (9 * 1024 * 1024))
+        status, answer = post_json(url + "/push/sensorlogger", b" " * (9 * 1024 * 1024))
     assert status == 413 and answer["error"] == "too_large"

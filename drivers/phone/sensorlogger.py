@@ -49,7 +49,7 @@ from collections import deque
 from imutrack.orientation.sample import Vec3
 
 from ..logs.sensorlogger import acceleration_sign
-from ..source import Sink, Source
+from ..source import PushSource, Sink
 from .stream import SampleStream, nanoseconds, real
 
 __all__ = ["SensorLoggerPushSource", "ENTRY_VALUES"]
@@ -68,7 +68,7 @@ _ORDER = {"gravity": 0, "totalacceleration": 1, "accelerometer": 1, "magnetomete
           "gyroscope": 4}
 
 
-class SensorLoggerPushSource(Source):
+class SensorLoggerPushSource(PushSource):
     """Samples pushed by the Sensor Logger app through ``accept``; see the module docstring.
 
     platform: "android" or "ios". standardised: the iOS app's "Standardise Units & Frames"
@@ -77,6 +77,7 @@ class SensorLoggerPushSource(Source):
     """
 
     kind = "sensorlogger"
+    push_path = "sensorlogger"
     WAIT = 0.1  # s, longest wait of run for a batch (bounds its reaction to stop)
 
     def __init__(self, *, platform: str = "android", standardised: bool = False, max_age: float = 0.1,

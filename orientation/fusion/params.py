@@ -5,11 +5,19 @@ per-sample gain, so one parameter set serves any sampling rate; the per-sample
 coefficients are derived from these and the sample interval in ``coefficients.py``.
 Angles are in degrees and angular rates in deg/s here (readable); the filter works in
 radians internally.
+
+``FusionParams.from_dict`` builds a set from plain data (a parsed JSON or TOML file, say)
+and checks it: unknown keys, wrong types and values out of range are a ConfigError that
+names the key. Reading files is the caller's business (the service's ``--params``).
 """
 
 from __future__ import annotations
 
+import difflib
+import math
 from dataclasses import asdict, dataclass
+
+from imutrack.errors import ConfigError
 
 __all__ = ["FusionParams"]
 
@@ -128,13 +136,46 @@ class FusionParams:
         for name, value in asdict(self).items():
             if isinstance(value, bool):
                 continue
-            if not (value == value and value >= 0.0):
-                raise ValueError(f"FusionParams.{name} must be a number >= 0, got {value!r}")
-        for name in ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time",
-                     "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt", "bias_forgetting_time"):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"FusionParams.{name} must be a finite number >= 0, got {value!r}")
+        for name in _POSITIVE:
             if not getattr(self, name) > 0.0:
-                raise ValueError(f"FusionParams.{name} must be > 0")
+                raise ConfigError(f"FusionParams.{name} must be > 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "FusionParams":
+        """The parameters given by ``values`` (name -> value; missing names keep their defaults).
+
+        The inverse of ``to_dict``. Numbers may be int or float, flags must be bool. Raises
+        ConfigError naming the key: an unknown name (with the valid ones), a value of the wrong
+        type, or out of range (every number finite and >= 0; time constants > 0).
+        """
+        if not isinstance(values, dict):
+            raise ConfigError(f"FusionParams: expected a table of name = value, got {type(values).__name__}")
+        kinds = {name: type(default) for name, default in asdict(cls()).items()}
+        unknown = [name for name in values if name not in kinds]
+        if unknown:
+            name = unknown[0]
+            close = difflib.get_close_matches(str(name), kinds, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            raise ConfigError(f"FusionParams: unknown key {name!r}{hint}; valid keys: {', '.join(kinds)}")
+        checked = {}
+        for name, value in values.items():
+            if kinds[name] is bool:
+                if not isinstance(value, bool):
+                    raise ConfigError(f"FusionParams.{name} must be true or false, got {value!r}")
+            else:
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise ConfigError(f"FusionParams.{name} must be a number, got {value!r}")
+                value = float(value)
+            checked[name] = value
+        return cls(**checked)
 
     def to_dict(self) -> dict:
-        """The parameters as a plain (JSON-safe) dict."""
+        """The parameters as a plain (JSON-safe) dict; ``from_dict`` reads it back."""
         return asdict(self)
+
+
+#: Time constants and intervals (s) that must be strictly positive.
+_POSITIVE = ("tau_acc", "tau_mag", "tau_mag_offline", "offline_heading_time",
+             "mag_current_tau", "mag_ref_tau", "rest_tau", "max_dt", "bias_forgetting_time")

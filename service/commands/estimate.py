@@ -3,6 +3,7 @@
     imutrack estimate session.csv -o orientation.csv [--euler] [--bias] [--flags]
     imutrack estimate trial.hdf5 -o est.csv --compare [--plot est.png]
     imutrack estimate trial.hdf5 -o est.csv --offline     # acausal: uses future samples too
+    imutrack estimate trial.hdf5 --compare --params tuned.toml   # FusionParams from a file
 
 The output CSV has '#' metadata lines, then the header ``t_s,qw,qx,qy,qz`` (+ Euler
 angles in degrees, gyro bias in rad/s, flags), one row per input sample; the
@@ -24,11 +25,12 @@ import sys
 import numpy as np
 
 from imutrack.orientation import quaternion as quat
-from imutrack.orientation.fusion import MODES, fuse
+from imutrack.orientation.fusion import MODES, FusionParams, fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
 
 from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
 
+from ..params_file import load_params
 from .common import Progress
 
 __all__ = ["add_parser", "estimate_recording"]
@@ -45,6 +47,7 @@ def add_parser(commands) -> None:
     est.add_argument("--protocol", default=None, help="raw serial capture: the protocol its bytes are in")
     est.add_argument("--rate", type=float, default=None, help="raw capture of a protocol without device time: its rate, Hz")
     est.add_argument("--mode", default="auto", choices=MODES, help="estimator mode (default: auto, from the sensors in the log)")
+    est.add_argument("--params", metavar="FILE", help="estimator parameters: a JSON or TOML file of FusionParams names and values")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
@@ -54,9 +57,10 @@ def add_parser(commands) -> None:
     est.set_defaults(run=run)
 
 
-def estimate_recording(recording, mode: str = "auto", offline: bool = False, align_to_reference: bool = False):
+def estimate_recording(recording, mode: str = "auto", offline: bool = False, align_to_reference: bool = False,
+                       params: FusionParams | None = None):
     """(q (N, 4), FusionResult) for a Recording; gyro mode aligned to the first valid reference if asked."""
-    result = fuse(recording.batch, mode=mode, offline=offline)
+    result = fuse(recording.batch, params, mode=mode, offline=offline)
     q = result.q
     if align_to_reference and result.mode == "gyro" and recording.reference is not None:
         k = _first_valid_reference(recording)
@@ -100,7 +104,8 @@ def _write(path: str, recording, q: np.ndarray, result, args) -> None:
         f"# imutrack estimate of {args.log}\n"
         f"# mode: {result.mode}{' (offline)' if args.offline else ''}\n"
         f"# frame: {result.frame}\n"
-        f"# quaternion: (w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees\n"
+        + (f"# params: {args.params}\n" if args.params else "")
+        + "# quaternion: (w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees\n"
         + ",".join(columns)
         + "\n"
     )
@@ -163,11 +168,12 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("nothing to do: give --output OUT.csv and/or --compare")
     if args.plot and not args.compare:
         raise UsageError("--plot goes with --compare")
+    params = None if args.params is None else load_params(args.params)
     options = {k: v for k, v in (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate)) if v is not None}
     recording = open_log(args.log, **options)
     if len(recording) == 0:
         raise LogFormatError(args.log, "no samples")
-    q, result = estimate_recording(recording, args.mode, args.offline, align_to_reference=args.compare)
+    q, result = estimate_recording(recording, args.mode, args.offline, align_to_reference=args.compare, params=params)
     if args.output:
         _write(args.output, recording, q, result, args)
         print(f"imutrack estimate: {len(q)} samples, mode {result.mode}, written to {args.output}", file=sys.stderr)

@@ -3,17 +3,36 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
 from imutrack.drivers.source import Source
+from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample
 
 #: The installed ``imutrack`` console script (beside this interpreter in a virtual environment):
 #: the suite runs the command as a user would, never the checkout's modules.
 IMUTRACK = str(Path(sys.executable).with_name("imutrack")) if Path(sys.executable).with_name("imutrack").exists() else shutil.which("imutrack")
+
+
+def run_imutrack(*args, timeout: float = 120) -> tuple[int, str, str]:
+    """Run the installed ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
+    result = subprocess.run([IMUTRACK, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    return result.returncode, result.stdout, result.stderr
+
+
+def read_estimate(path):
+    """The CSV ``imutrack estimate`` writes, as a user reads it with numpy: (named columns, q (N, 4))."""
+    import numpy as np
+
+    with open(path) as f:
+        comments = sum(1 for line in f if line.startswith("#"))
+    data = np.genfromtxt(path, delimiter=",", skip_header=comments, names=True)
+    return data, np.stack([data[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
+
 
 #: The BROAD recordings (../shared/broad beside the checkout), where they exist: CI has them, a
 #: fresh machine may not, so tests that read them take the ``broad_trials`` fixture (conftest.py).
@@ -87,3 +106,12 @@ class SilentSource(Source):
 
     def status(self) -> dict:
         return {"live": True}
+
+
+class FailingFilter(FusionFilter):
+    """A fusion filter that fails unexpectedly (ZeroDivisionError "boom") on the sample at t = 0.02 s."""
+
+    def step(self, sample, dt):
+        if sample.t == 0.02:
+            raise ZeroDivisionError("boom")
+        super().step(sample, dt)

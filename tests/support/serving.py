@@ -33,8 +33,22 @@ def running_server(app):
 
 def get_json(url: str) -> tuple[int, dict]:
     """(status, decoded JSON body) of GET url."""
+    status, body, _ = request_json(url)
+    return status, body
+
+
+def post_json(url: str, body: bytes = b"", method: str = "POST") -> tuple[int, dict]:
+    """(status, decoded JSON body) of a POST (or ``method``) of ``body`` to url."""
+    status, answer, _ = request_json(url, method, body)
+    return status, answer
+
+
+def request_json(url: str, method: str = "GET", body: bytes | None = None) -> tuple[int, dict, dict]:
+    """(status, decoded JSON body, headers) of any request, error statuses included."""
+    headers = {} if body is None else {"Content-Type": "application/json"}
+    request = urllib.request.Request(url, data=body, method=method, headers=headers)
     try:
-        with urllib.request.urlopen(url, timeout=10) as response:
-            return response.status, json.loads(response.read())
+        with urllib.request.urlopen(request, timeout=10) as response:
+            return response.status, json.loads(response.read()), dict(response.headers)
     except urllib.error.HTTPError as error:
-        return error.code, json.loads(error.read())
+        return error.code, json.loads(error.read()), dict(error.headers)

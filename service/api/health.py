@@ -1,0 +1,18 @@
+"""GET /health: liveness, the source's status, sample and drop counters (Tracker.health)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from .deps import TrackerDep
+from .models import HealthModel
+
+__all__ = ["router"]
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=HealthModel)
+async def health(tracker: TrackerDep) -> dict:
+    """Is the source live; what it says of itself; samples received, integrated and dropped by reason."""
+    return tracker.health()

@@ -1,0 +1,111 @@
+"""Models of the HTTP API's successful responses (the error body is in ``errors``).
+
+``OrientationModel`` describes the document that service.state renders once per estimator
+update: routes send those ready bytes and never build the model; the test suite validates
+the rendered bytes against it. ``HealthModel`` is the response model of ``/health``.
+The models forbid fields they do not name, so the documents and the models cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..state import EULER_CONVENTION
+
+__all__ = ["DiagnosticsModel", "EulerModel", "HealthModel", "OrientationModel", "PushResultModel", "QuaternionModel"]
+
+
+class _Closed(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class QuaternionModel(_Closed):
+    """Unit quaternion, scalar first, sensor-to-earth (v_earth = q v_sensor q*)."""
+
+    w: float
+    x: float
+    y: float
+    z: float
+
+
+class EulerModel(_Closed):
+    roll: float = Field(description="deg, about the sensor x axis")
+    pitch: float = Field(description="deg, about the y axis")
+    yaw: float = Field(description="deg, about the earth vertical")
+    convention: str = Field(EULER_CONVENTION, description="rotation sequence")
+
+
+class DiagnosticsModel(_Closed):
+    gyro_bias_rad_s: list[float] = Field(min_length=3, max_length=3, description="estimated gyro bias (x, y, z), rad/s, sensor frame")
+    gyro_bias_sigma_rad_s: list[float] = Field(min_length=3, max_length=3, description="its standard deviation per axis, rad/s")
+    rest: bool = Field(description="the device is at rest")
+    mag_disturbed: bool = Field(description="a magnetic disturbance is being rejected")
+    acc_rejected: bool = Field(description="the last accelerometer reading was rejected (only with the acc_max_dev gate on; off by default)")
+
+
+class OrientationModel(_Closed):
+    t: float = Field(description="time of the last sample, s, on the source's clock")
+    quaternion: QuaternionModel
+    euler_deg: EulerModel
+    frame: str = Field(description="what the quaternion maps into: ENU (x east, y north, z up) in marg mode; "
+                       "'ENU tilt, heading from start' (imu), 'start' (gyro), 'tare' or '..., heading tared' after a tare")
+    mode: str = Field(description="estimator mode: gyro, imu or marg")
+    absolute: str = Field(description="what the mode makes absolute")
+    source: str = Field(description="source kind")
+    samples: int = Field(description="samples integrated so far")
+    rate_hz: float | None = Field(description="measured sample rate, Hz")
+    diagnostics: DiagnosticsModel
+
+
+class SourceHealthModel(BaseModel):
+    """The source's identity and its own status (every source reports ``live``; the rest is its own)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: str = Field(description="source kind, e.g. sim, serial, replay, sensorlogger")
+    name: str = Field(description="the source's identity, e.g. the URL it was opened from")
+    live: bool = Field(description="the source says it is delivering")
+
+
+class DroppedModel(_Closed):
+    buffer_overflow: int = Field(description="samples refused because the buffer was full")
+    repeated_time: int = Field(description="samples with the time of the one before")
+    backward_time: int = Field(description="samples a little earlier than the one before")
+    bad_time: int = Field(description="samples with a non-finite time")
+
+
+class SamplesModel(_Closed):
+    received: int = Field(description="samples the source delivered into the buffer")
+    integrated: int = Field(description="samples the estimator stepped")
+    dropped: DroppedModel
+    dropped_total: int = Field(description="sum of dropped")
+
+
+class TimeFaultsModel(_Closed):
+    """Intervals used with dt = 0, not integrated over."""
+
+    gaps: int = Field(description="intervals longer than the estimator's max_dt")
+    clock_resets: int = Field(description="large backward jumps: the time base moved to the new clock")
+
+
+class HealthModel(_Closed):
+    status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
+    live: bool = Field(description="the source is live and delivered a sample recently")
+    source: SourceHealthModel
+    error: str | None = Field(description="the source's or the estimator's last failure")
+    mode: str = Field(description="estimator mode: gyro, imu or marg")
+    estimator: dict[str, int] = Field(description="readings the estimator skipped or rejected, by reason; restarts")
+    samples: SamplesModel
+    time_faults: TimeFaultsModel
+    last_sample_age_s: float | None = Field(description="s since the last integrated sample (null: none yet)")
+
+
+class PushResultModel(_Closed):
+    """What a push source took from one accepted body (entries of the batch)."""
+
+    accepted: int = Field(description="entries queued")
+    rejected: int = Field(description="bad entries skipped")
+    ignored: int = Field(description="entries of sensors not used")
+    reason: str | None = Field(description="why the first bad entry was rejected, if one was")

@@ -1,0 +1,48 @@
+"""POST /push/<name>: the body a device pushes, handed to the running PushSource's ``accept``.
+
+``create_app`` mounts this router, at ``/push/<source.push_path>``, only when the source
+accepts pushes (drivers.source.PushSource); otherwise the path is a 404 like any other.
+The body is read in chunks up to ``Settings.push_max_bytes`` (413 beyond) and parsed off
+the event loop, so streams and other requests go on meanwhile.
+"""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+from fastapi.concurrency import run_in_threadpool
+
+from .deps import PushSourceDep, SettingsDep
+from .errors import ApiError, error_responses
+from .models import PushResultModel
+
+__all__ = ["router"]
+
+router = APIRouter(tags=["push"])
+
+#: HTTP status of each refusal code of PushSource.accept.
+_REFUSED = {"bad_body": 400, "queue_full": 503}
+
+
+@router.post(
+    "",
+    response_model=PushResultModel,
+    responses=error_responses({
+        400: "not a body the source reads (error bad_body)",
+        413: "the body is larger than push_max_bytes (error too_large)",
+        503: "the source's queue is full: the body was refused (error queue_full)",
+    }),
+)
+async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict:
+    """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
+    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger)."""
+    limit = settings.push_max_bytes
+    body = bytearray()
+    async for chunk in request.stream():
+        body += chunk
+        if len(body) > limit:
+            raise ApiError(413, "too_large", f"a pushed body is at most {limit} bytes")
+    result = await run_in_threadpool(source.accept, bytes(body))
+    if not result["ok"]:
+        error = result["error"]
+        raise ApiError(_REFUSED.get(error, 400), error, result["reason"] or error)
+    return {key: result[key] for key in PushResultModel.model_fields}
