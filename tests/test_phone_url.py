@@ -1,6 +1,7 @@
 """Phone source URLs, opened through the one registry."""
 
 import pytest
+
 from imutrack.drivers import open_source
 from imutrack.drivers.phone.phyphox import PhyphoxSource
 from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource

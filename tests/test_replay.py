@@ -7,6 +7,7 @@ import threading
 
 import numpy as np
 import pytest
+
 from imutrack.drivers import open_source
 from imutrack.drivers.logs import CsvLogWriter, Recording
 from imutrack.drivers.replay import ReplaySource

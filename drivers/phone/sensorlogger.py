@@ -51,7 +51,7 @@ from imutrack.orientation.sample import Vec3
 
 from ..live import live_status
 from ..logs.sensorlogger import acceleration_sign
-from ..source import Sink, Source
+from ..source import PushSource, Sink
 from ..url import BOOLEAN, Choice, Option, SourceUrl
 from .stream import MAX_AGE, SampleStream, nanoseconds, real
 
@@ -74,7 +74,7 @@ _ORDER = {"gravity": 0, "totalacceleration": 1, "accelerometer": 1, "magnetomete
           "gyroscope": 4}
 
 
-class SensorLoggerPushSource(Source):
+class SensorLoggerPushSource(PushSource):
     """Samples pushed by the Sensor Logger app through ``accept``; see the module docstring.
 
     platform: "android" or "ios". standardised: the iOS app's "Standardise Units & Frames"
@@ -83,6 +83,7 @@ class SensorLoggerPushSource(Source):
     """
 
     kind = "sensorlogger"
+    push_path = "sensorlogger"
     WAIT = 0.1  # s, longest wait of run for a batch (bounds its reaction to stop)
 
     def __init__(self, *, platform: str = "android", standardised: bool = False, max_age: float = 0.1,
