@@ -18,7 +18,8 @@ that cannot be read, ... An unknown scheme is a SourceUrlError naming the known 
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Callable
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from .url import SourceUrl
 

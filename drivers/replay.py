@@ -13,17 +13,19 @@ non-finite time or gyro (``invalid``) is dropped; a file has no ``jump`` (its cl
 own). With ``loop=True`` playback rewinds at the end, and the times of pass n are offset
 by n * (duration + one period) so they keep increasing. A sample the sink refuses (the
 estimator's buffer is full) is offered again after ``RETRY_S``, counted in
-``status()["waits"]``: a file loses nothing. ``open_url`` opens a ``replay:`` URL.
+``status()["waits"]``: a file loses nothing (``samples`` counts those delivered, and there are
+no ``drops``). ``open_url`` opens a ``replay:`` URL.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
+
 from imutrack.orientation.sample import Sample, Vec3
 from imutrack.orientation.timebase import Step, classify_times, fault_counts
 
@@ -106,7 +108,7 @@ class ReplaySource(Source):
         self.position = 0
         self.loops = 0
         self.waits = 0
-        self.delivered = 0
+        self.samples = 0
         self._live = False
         self._ended = False
 
@@ -168,7 +170,7 @@ class ReplaySource(Source):
                         self.waits += 1
                         if stop.wait(self.RETRY_S):
                             return
-                    self.delivered += 1
+                    self.samples += 1
                 if not self.loop:
                     self._ended = True
                     return
@@ -180,7 +182,7 @@ class ReplaySource(Source):
         meta = self.recording.metadata
         return {
             "live": self._live,
-            "kind": self.kind,
+            "samples": self.samples,
             "file": self.file,
             "format": self.recording.format,
             "position": self.position,
@@ -188,7 +190,6 @@ class ReplaySource(Source):
             "speed": self.speed,
             "loop": self.loop,
             "loops": self.loops,
-            "delivered": self.delivered,
             "waits": self.waits,
             "time": {**self.faults, "period_s": self.period},
             "skipped_rows": meta.get("skipped_rows", 0),

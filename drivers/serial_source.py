@@ -30,12 +30,14 @@ Connection state, reconnect counters, the measured rate and liveness are kept by
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import serial
+
 from imutrack.errors import PortOpenError
 from imutrack.orientation.sample import Sample
 
@@ -128,11 +130,11 @@ class SerialSource(Source):
     def run(self, sink: Sink, stop: threading.Event) -> None:
         try:
             while not stop.is_set():
-                if self._port is None and not self._open():
+                port = self._port if self._port is not None else self._open()
+                if port is None:
                     self.link.wait(stop)
                     continue
                 try:
-                    port = self._port
                     data = port.read(min(max(port.in_waiting, 1), self.READ_SIZE))
                 except (serial.SerialException, OSError) as exc:
                     self._lose(exc)
@@ -158,18 +160,19 @@ class SerialSource(Source):
         }
 
     # -- port handling -------------------------------------------------------------------
-    def _open(self) -> bool:
+    def _open(self) -> serial.Serial | None:
+        """Try to open the port: the open port, or None (the link counts the failure)."""
         self.link.attempt()
         try:
             self._port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
         except PortOpenError as exc:
             self.link.fail(str(exc))
-            return False
+            return None
         if self.link.up():  # a reopen after a loss: start the stream afresh
             self._parser.reset()
             self._clock.reset()
             self._guard.rebase_next()
-        return True
+        return self._port
 
     def _lose(self, exc: Exception) -> None:
         self.link.fail(f"{self.path} lost: {exc}")
@@ -179,10 +182,8 @@ class SerialSource(Source):
         port, self._port = self._port, None
         self.link.down()
         if port is not None:
-            try:
+            with contextlib.suppress(serial.SerialException, OSError):  # the device is gone: nothing to release
                 port.close()
-            except (serial.SerialException, OSError):
-                pass  # the device is gone; nothing left to release
 
     # -- samples -------------------------------------------------------------------------
     def _deliver(self, data: bytes, t_host: float, sink: Sink) -> None:
@@ -198,8 +199,8 @@ class SerialSource(Source):
             times = self._clock.stamp(len(samples), t_host)
         guard = self._guard
         deliver = self.flow.deliver
-        for s, t in zip(samples, times):
-            t = guard.check(t)
+        for s, t_raw in zip(samples, times):
+            t = guard.check(t_raw)
             if t is None:
                 continue
             if t != s.t:

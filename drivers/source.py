@@ -9,6 +9,19 @@ Samples are in imutrack units (s, rad/s, m/s^2, uT; see orientation.sample), wit
 ``t`` on the source's own clock. ``status()`` must be cheap and thread-safe: it is
 read by the HTTP health endpoint while ``run`` is going.
 
+Counters have one verb per kind of thing, and the same names wherever they mean the same:
+
+* ``Source.status()``: a source's JSON snapshot. Every source reports ``live`` and
+  ``samples`` (handed to the sink); a source that can lose samples ``drops`` (refused by
+  the sink); a live source (drivers.live) also ``rate_hz`` (measured), ``connected``,
+  ``connect_attempts``, ``reconnect_attempts``, ``reconnects`` and ``last_error``; a source
+  that checks its times ``time``, the five timestamp-fault kinds of orientation.timebase
+  (``invalid``, ``repeat``, ``backward``, ``gap``, ``jump``) and ``period_s``.
+* ``stats()``: the counters of a part a source is built from (a protocol parser, the phone
+  merger, the time guard, the link, the tracker's step clock), nested in ``status()``.
+* ``Tracker.health()`` (service) assembles ``/health`` from them; the estimator's own
+  ``diagnostics()`` (bias, rest, flags, skipped readings) go out with every estimate.
+
 A ``PushSource`` opens no connection of its own: the device sends its data to the
 service (an HTTP POST to ``/push/<push_path>``), which hands each request body to
 ``accept``. The service mounts that endpoint only when its source is a PushSource, so
@@ -19,7 +32,7 @@ from __future__ import annotations
 
 import threading
 from abc import ABC, abstractmethod
-from typing import Callable
+from collections.abc import Callable
 
 from imutrack.orientation.sample import Sample
 
@@ -55,7 +68,7 @@ class Source(ABC):
 
     @abstractmethod
     def status(self) -> dict:
-        """A JSON-serialisable snapshot: at least {"live": bool}; counters, last error."""
+        """A JSON-serialisable snapshot: at least {"live": bool, "samples": int}; see the module docstring."""
 
 
 class PushSource(Source):

@@ -81,8 +81,8 @@ class CounterUnwrapper:
 
     def reset(self) -> None:
         """Start a new stream: the next value is taken as is."""
-        self._offset = 0
-        self._last = None
+        self._offset: float = 0
+        self._last: float | None = None
 
     def unwrap(self, raw: float) -> float:
         """The monotonic value of counter reading ``raw`` (0 <= raw < modulus expected)."""
@@ -189,12 +189,14 @@ class TimeGuard:
         elif kind is _INVALID or kind is _REPEAT:
             self.faults[kind] += 1
             return None
-        elif last_in is None:
-            if self._last_out is not None:  # resuming after rebase_next()
-                self._offset = self._last_out + (period or DEFAULT_PERIOD) - t
-        elif kind is _BACKWARD or kind is _JUMP:
-            self.faults[kind] += 1
-            self._offset = self._last_out + (period or DEFAULT_PERIOD) - t
+        elif last_in is None or kind is _BACKWARD or kind is _JUMP:
+            # Resuming after rebase_next() (not a fault), a step back or a jump: the output goes on
+            # one period after the last time out.
+            if last_in is not None:
+                self.faults[kind] += 1
+            last_out = self._last_out
+            if last_out is not None:
+                self._offset = last_out + (period or DEFAULT_PERIOD) - t
         else:  # a gap
             self.faults[kind] += 1
             self._gap_run += 1

@@ -27,8 +27,9 @@ Every error is an ``imutrack.errors.SourceUrlError`` that starts with the URL in
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping, Protocol
+from typing import Protocol
 from urllib.parse import parse_qsl, unquote, urlsplit
 
 from imutrack.errors import SourceUrlError

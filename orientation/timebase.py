@@ -45,8 +45,8 @@ when one is given). Times in seconds.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from enum import IntEnum
-from typing import Sequence
 
 import numpy as np
 
@@ -136,7 +136,7 @@ class StepClock:
         self.t_last: float | None = None
         self.faults = [0] * len(Step)  # per Step kind
 
-    def counters(self) -> dict[str, int]:
+    def stats(self) -> dict[str, int]:
         """Fault counts by kind (see ``FAULTS``)."""
         return fault_counts(self.faults)
 

@@ -24,7 +24,7 @@ from fastapi import FastAPI
 from imutrack.drivers.source import PushSource
 
 from .api import control, health, orientation, page, push
-from .api.errors import install_error_handlers
+from .api.errors import EXCEPTION_HANDLERS
 from .settings import Settings
 from .tracker import Tracker
 
@@ -53,10 +53,10 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
         description="Orientation as a unit quaternion (w, x, y, z), sensor-to-earth, earth frame ENU. "
         'Every error answers {"error": machine code, "message": one line, "detail": extra or null}.',
         lifespan=_lifespan,
+        exception_handlers=EXCEPTION_HANDLERS,
     )
     app.state.tracker = tracker
     app.state.settings = Settings.resolve() if settings is None else settings
-    install_error_handlers(app)
     for router in (orientation.router, health.router, control.router, page.router):
         app.include_router(router)
     if isinstance(tracker.source, PushSource):

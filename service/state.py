@@ -52,7 +52,7 @@ class OrientationState:
         samples: int,
         rate_hz: float | None,
         diagnostics: dict,
-    ) -> "OrientationState":
+    ) -> OrientationState:
         """Build the document of one estimate; ``diagnostics`` as FusionFilter.diagnostics() gives them."""
         w, x, y, z = q
         yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q)).tolist()

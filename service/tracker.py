@@ -31,10 +31,20 @@ from .state import OrientationState
 __all__ = ["Estimator", "Tracker"]
 
 
+class EstimatorParams(Protocol):
+    """What the tracker reads of an estimator's parameters."""
+
+    @property
+    def max_dt(self) -> float:
+        """s: longer sample intervals are not integrated."""
+        ...
+
+
 class Estimator(Protocol):
     """What the tracker needs of an estimator: orientation.fusion.FusionFilter's interface."""
 
-    params: object  # with max_dt (s): longer sample intervals are not integrated
+    @property
+    def params(self) -> EstimatorParams: ...
 
     def step(self, sample: Sample, dt: float) -> None: ...
 
@@ -187,7 +197,7 @@ class Tracker:
         source_status = self.source.status()
         age = None if self._last_sample_monotonic is None else time.monotonic() - self._last_sample_monotonic
         live = bool(source_status.get("live")) and age is not None and age < self.stale_after_s
-        time_faults = self.clock.counters()
+        time_faults = self.clock.stats()
         dropped = {
             "buffer_overflow": self.buffer.overflowed,
             # samples whose time is invalid, repeated or backward

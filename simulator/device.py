@@ -9,7 +9,7 @@ reader can open it like hardware) or any byte writer (stdout, a file).
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from imutrack.drivers.protocols import encoder
 from imutrack.orientation.sample import Sample, Vec3

@@ -88,7 +88,7 @@ class ImuSpec:
             raise ValueError(f"ImuSpec.dip_deg must be in [-90, 90], got {self.dip_deg!r}")
 
     @classmethod
-    def ideal(cls, **overrides) -> "ImuSpec":
+    def ideal(cls, **overrides) -> ImuSpec:
         """A perfect sensor: no noise and no bias (field and gravity as given or default)."""
         perfect = dict(gyro_noise_density=0.0, gyro_bias=(0.0, 0.0, 0.0), gyro_bias_walk=0.0,
                        accel_noise_density=0.0, mag_noise=0.0)

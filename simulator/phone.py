@@ -39,7 +39,7 @@ from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.server import ServerConnection, serve
+from websockets.sync.server import Server, ServerConnection, serve
 
 from imutrack.orientation import quaternion as quat
 
@@ -87,7 +87,7 @@ class PhoneSensors:
     ImuSpec()). speed: phone seconds per host second.
     """
 
-    def __init__(self, profile: "str | Profile" = "random", gyro_hz: float = 200.0, acc_hz: float = 100.0,
+    def __init__(self, profile: str | Profile = "random", gyro_hz: float = 200.0, acc_hz: float = 100.0,
                  mag_hz: float = 50.0, spec: ImuSpec | None = None, seed: int = 0, speed: float = 1.0) -> None:
         if not speed > 0.0:
             raise ValueError(f"speed must be > 0, got {speed!r}")
@@ -120,7 +120,7 @@ class PhoneSensors:
 
     def events(self, t0: float | None, t1: float, kinds=("gyr", "acc", "mag")) -> list[tuple[float, str, list]]:
         """Events of ``kinds`` with t0 < t <= t1 as (t, kind, [x, y, z]), in time order."""
-        out = []
+        out: list[tuple[float, str, list]] = []
         for kind in kinds:
             t, v, _ = self.series(kind, t0, t1)
             out.extend(zip(t.tolist(), [kind] * len(t), v.tolist()))
@@ -171,25 +171,26 @@ class SensorServerEmulator:
         self.sent = 0
         self._injected: list = []
         self._lock = threading.Lock()
-        self._server = None
+        self._server: Server | None = None
         self._thread: threading.Thread | None = None
         self._stopping = threading.Event()
 
-    def start(self) -> "SensorServerEmulator":
+    def start(self) -> SensorServerEmulator:
         self._stopping.clear()
-        self._server = serve(self._handle, self.host, self.port, compression=None)
-        self.port = self._server.socket.getsockname()[1]
-        self._thread = threading.Thread(target=self._server.serve_forever, daemon=True)
+        server = self._server = serve(self._handle, self.host, self.port, compression=None)
+        self.port = server.socket.getsockname()[1]
+        self._thread = threading.Thread(target=server.serve_forever, daemon=True)
         self._thread.start()
         return self
 
     def stop(self) -> None:
         """Close the server and every connection (the phone left)."""
         self._stopping.set()
-        if self._server is not None:
-            self._server.shutdown()
+        server, self._server = self._server, None
+        if server is not None:
+            server.shutdown()
+        if self._thread is not None:
             self._thread.join(10.0)
-            self._server = None
 
     def inject(self, message) -> None:
         with self._lock:
@@ -206,12 +207,13 @@ class SensorServerEmulator:
         return self.boot_ns + round(t * 1e9)
 
     def _handle(self, connection: ServerConnection) -> None:
-        kinds = _requested_kinds(connection.request.path)
+        path = "" if connection.request is None else connection.request.path
+        kinds = _requested_kinds(path)
         if kinds is None:
             connection.close(1008, "unknown endpoint or sensor type")
             return
         self.connections += 1
-        multi = connection.request.path.startswith("/sensors/")
+        multi = path.startswith("/sensors/")
         cursor = self.sensors.now()
         try:
             while not self._stopping.wait(self.TICK):
@@ -258,7 +260,7 @@ class PhyphoxEmulator:
         self._server: ThreadingHTTPServer | None = None
         self._thread: threading.Thread | None = None
 
-    def start(self) -> "PhyphoxEmulator":
+    def start(self) -> PhyphoxEmulator:
         emulator = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -274,19 +276,20 @@ class PhyphoxEmulator:
             def log_message(self, *args):
                 pass
 
-        self._server = ThreadingHTTPServer((self.host, self.port), Handler)
-        self._server.daemon_threads = True
-        self.port = self._server.server_address[1]
-        self._thread = threading.Thread(target=self._server.serve_forever, args=(0.05,), daemon=True)
+        server = self._server = ThreadingHTTPServer((self.host, self.port), Handler)
+        server.daemon_threads = True
+        self.port = server.server_address[1]
+        self._thread = threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True)
         self._thread.start()
         return self
 
     def stop(self) -> None:
-        if self._server is not None:
-            self._server.shutdown()
-            self._server.server_close()
+        server, self._server = self._server, None
+        if server is not None:
+            server.shutdown()
+            server.server_close()
+        if self._thread is not None:
             self._thread.join(10.0)
-            self._server = None
 
     def inject(self, body: bytes) -> None:
         with self._lock:
@@ -396,13 +399,15 @@ class SensorLoggerPusher:
 
     def post(self, body: dict, timeout: float = 5.0) -> int:
         """POST one batch to ``url``; the HTTP status (raises urllib.error.URLError if unreachable)."""
+        if self.url is None:
+            raise ValueError("this emulator has no url to post to")
         request = urllib.request.Request(self.url, data=json.dumps(body).encode(), method="POST",
                                          headers={"Content-Type": "application/json"})
         opener = urllib.request.build_opener(urllib.request.ProxyHandler({}))
         with opener.open(request, timeout=timeout) as response:
             return response.status
 
-    def start(self) -> "SensorLoggerPusher":
+    def start(self) -> SensorLoggerPusher:
         """Push in real time from a thread until ``stop()``."""
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, daemon=True)

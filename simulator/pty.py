@@ -89,7 +89,7 @@ class PtyDevice:
         if self.link and os.path.islink(self.link):
             os.unlink(self.link)
 
-    def __enter__(self) -> "PtyDevice":
+    def __enter__(self) -> PtyDevice:
         return self
 
     def __exit__(self, *exc) -> None:

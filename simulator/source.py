@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from imutrack.drivers.source import Sink, Source
 from imutrack.drivers.url import Number, Option, SourceUrl
@@ -35,7 +35,7 @@ class SimSource(Source):
 
     def __init__(
         self,
-        profile: "str | Profile" = "random",
+        profile: str | Profile = "random",
         rate_hz: float = 200.0,
         seed: int = 0,
         spec: ImuSpec | None = None,
@@ -53,9 +53,10 @@ class SimSource(Source):
         self.rate_hz = float(rate_hz)
         self.speed = float(speed)
         self._sensors = frozenset(sensors)
-        self.imu = SimulatedImu(self.profile, rate_hz=rate_hz, spec=spec or ImuSpec(), seed=seed, jitter_s=jitter_s, sensors=self._sensors)
-        self.delivered = 0
-        self.refused = 0
+        self.imu = SimulatedImu(self.profile, rate_hz=rate_hz, spec=spec or ImuSpec(), seed=seed, jitter_s=jitter_s,
+                                sensors=self._sensors)
+        self.samples = 0  # handed to the sink
+        self.drops = 0  # of those, refused by the sink (lost)
         self._live = False
 
     @property
@@ -89,23 +90,22 @@ class SimSource(Source):
                     while (wait := due - time.monotonic()) > 0.0:
                         if stop.wait(min(wait, 0.1)):
                             return
-                    if deliver(sample, q_true):
-                        self.delivered += 1
-                    else:
-                        self.refused += 1
+                    self.samples += 1
+                    if not deliver(sample, q_true):
+                        self.drops += 1
         finally:
             self._live = False
 
     def status(self) -> dict:
         return {
             "live": self._live,
+            "samples": self.samples,
+            "drops": self.drops,
             "profile": self.profile_name,
             "seed": self.seed,
-            "rate_hz": self.rate_hz,
+            "nominal_rate_hz": self.rate_hz,
             "speed": self.speed,
             "sensors": sorted(self._sensors),
-            "delivered": self.delivered,
-            "refused": self.refused,
         }
 
 

@@ -15,7 +15,7 @@ from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.profiles import make_profile
 from support import IMUTRACK, read_estimate
 from support import run_imutrack as imutrack
-from support.serving import get_json, wait_for
+from support.serving import get_json, imutrack_serve, wait_for, wait_for_json
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
@@ -134,17 +134,10 @@ def estimates_and_replays(tmp_path, path, options=(), query=""):
     assert status == 0, err
     _, q = read_estimate(out)
     assert len(q) > 0 and np.allclose(np.linalg.norm(q, axis=1), 1.0)
-    process = start("serve", "--source", f"replay:{path}?loop=true{query}", "--port", 0)
-    try:
-        url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
-        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")),
-                        what="an estimate")
-        assert body["source"] == "replay"
+    with imutrack_serve("--source", f"replay:{path}?loop=true{query}", "--port", 0) as url:
+        body = wait_for_json(url + "/orientation", what="an estimate")
         _, health = get_json(url + "/health")
-        assert health["source"]["kind"] == "replay"
-    finally:
-        process.send_signal(signal.SIGINT)
-        assert process.wait(20) == 0
+    assert body["source"] == "replay" and health["source"]["kind"] == "replay"
     return q
 
 

@@ -1,15 +1,19 @@
 """The live-source toolkit (drivers.live): link counters, sample flow, one set of status names."""
 
+import socket
 import threading
 import time
 
 import pytest
+
 from imutrack.drivers.live import Link, SampleFlow, live_status
 from imutrack.drivers.phone.phyphox import PhyphoxSource
 from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 from imutrack.drivers.phone.sensorserver import SensorServerSource
 from imutrack.drivers.serial_source import SerialSource
 from imutrack.orientation.sample import Sample, Vec3
+from support import Running, wait_for
+from support.phone import GarbageServer
 
 LINK_FIELDS = {"connected", "connect_attempts", "reconnect_attempts", "reconnects", "last_error"}
 FLOW_FIELDS = {"live", "samples", "drops", "rate_hz"}
@@ -70,10 +74,39 @@ def test_every_live_source_reports_the_same_fields_under_the_same_names():
               PhyphoxSource("127.0.0.1", 9)]
     for source in linked + [SensorLoggerPushSource()]:
         status = source.status()
-        assert FLOW_FIELDS <= set(status), source.kind
+        assert set(status) >= FLOW_FIELDS, source.kind
         assert set(status["time"]) == FAULT_NAMES | {"period_s"}, source.kind
         assert status["live"] is False and status["samples"] == 0 and status["rate_hz"] == 0.0
     for source in linked:
         status = source.status()
-        assert LINK_FIELDS <= set(status), source.kind
+        assert set(status) >= LINK_FIELDS, source.kind
         assert status["connected"] is False and status["connect_attempts"] == 0
+
+
+#: The network phone sources (host, port), and what their error says when nothing listens.
+NETWORK_SOURCES = [(PhyphoxSource, "Connection refused"), (SensorServerSource, "cannot connect")]
+
+
+@pytest.mark.parametrize("make, refused", NETWORK_SOURCES, ids=["phyphox", "sensorserver"])
+def test_nobody_listening_counts_attempts_and_stops_promptly(make, refused):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # free once closed: nothing listens there
+    source = make("127.0.0.1", port)
+    with Running(source):
+        wait_for(lambda: source.status()["reconnect_attempts"] >= 2, "attempts")
+    status = source.status()
+    assert not status["live"] and not status["connected"] and status["samples"] == 0
+    assert refused in status["last_error"] and status["connect_attempts"] == status["reconnect_attempts"] + 1
+
+
+@pytest.mark.parametrize("make", [make for make, _ in NETWORK_SOURCES], ids=["phyphox", "sensorserver"])
+def test_a_garbled_reply_is_an_error_not_a_crash(make):
+    server = GarbageServer()
+    try:
+        source = make("127.0.0.1", server.port)
+        with Running(source):
+            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
+        assert source.status()["last_error"] and source.status()["samples"] == 0
+    finally:
+        server.close()

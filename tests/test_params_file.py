@@ -3,22 +3,21 @@
 import json
 import math
 import re
-import signal
-import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+
 from imutrack.drivers.logs import open_log
 from imutrack.errors import ConfigError
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionParams, fuse
 from imutrack.service.params_file import load_params
-from support import IMUTRACK, read_estimate
+from support import read_estimate
 from support import run_imutrack as imutrack
-from support.serving import get_json, wait_for
+from support.serving import imutrack_serve, wait_for_json
 
 FIELDS = FusionParams().to_dict()
 TUNED = {"tau_acc": 0.3, "bias_motion": False}
@@ -47,7 +46,8 @@ def test_from_dict_takes_any_valid_subset_and_inverts_to_dict(values):
     assert {k: getattr(params, k) for k in values} == values
     assert all(getattr(params, k) == FIELDS[k] for k in FIELDS if k not in values)
     assert FusionParams.from_dict(params.to_dict()) == params
-    assert FusionParams.from_dict({"tau_acc": 2}).tau_acc == 2.0 and isinstance(FusionParams.from_dict({"tau_acc": 2}).tau_acc, float)
+    tau_acc = FusionParams.from_dict({"tau_acc": 2}).tau_acc
+    assert tau_acc == 2.0 and isinstance(tau_acc, float)
 
 
 @pytest.mark.parametrize(
@@ -104,17 +104,8 @@ def test_a_params_file_changes_the_estimate_of_a_log(tmp_path, log):
 def test_serve_with_a_params_file_serves_the_tuned_estimate(tmp_path, log):
     params_file = write(tmp_path / "tuned.json", json.dumps(TUNED))
     batch = open_log(log).batch
-    process = subprocess.Popen(
-        [IMUTRACK, "serve", "--source", f"replay:{log}?speed=max", "--params", str(params_file), "--port", "0"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
-        doc = wait_for(lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] == len(batch) else None)(get_json(url + "/orientation")),
-                       what="the whole log")
-    finally:
-        process.send_signal(signal.SIGINT)
-        assert process.wait(20) == 0
+    with imutrack_serve("--source", f"replay:{log}?speed=max", "--params", params_file, "--port", "0") as url:
+        doc = wait_for_json(url + "/orientation", lambda doc: doc["samples"] == len(batch), what="the whole log")
     served = [doc["quaternion"][c] for c in "wxyz"]
     assert quat.angle_between(served, fuse(batch, FusionParams(**TUNED)).q[-1]) < 1e-9
     assert math.degrees(quat.angle_between(served, fuse(batch).q[-1])) > 0.1  # the defaults end 0.19 deg away
@@ -123,7 +114,8 @@ def test_serve_with_a_params_file_serves_the_tuned_estimate(tmp_path, log):
 @pytest.mark.parametrize(
     "name, text, expected",
     [
-        ("unknown.toml", "tau_ac = 1.0\n", "unknown.toml: FusionParams: unknown key 'tau_ac' (did you mean tau_acc?); valid keys: "),
+        ("unknown.toml", "tau_ac = 1.0\n",
+         "unknown.toml: FusionParams: unknown key 'tau_ac' (did you mean tau_acc?); valid keys: "),
         ("type.toml", 'tau_acc = "fast"\n', "type.toml: FusionParams.tau_acc must be a number, got 'fast'"),
         ("range.json", '{"tau_mag": -5}', "range.json: FusionParams.tau_mag must be a finite number >= 0, got -5.0"),
         ("zero.json", '{"max_dt": 0}', "zero.json: FusionParams.max_dt must be > 0"),
@@ -149,6 +141,6 @@ def test_bad_params_files_are_one_clear_line(tmp_path, log, name, text, expected
 def test_serve_refuses_a_bad_or_missing_params_file(tmp_path):
     for path, expected in ((write(tmp_path / "bad.toml", "tau_acc = -1\n"), "bad.toml: FusionParams.tau_acc must be"),
                            (tmp_path / "missing.json", "missing.json: No such file or directory")):
-        result = subprocess.run([IMUTRACK, "serve", "--params", str(path), "--port", "0"], capture_output=True, text=True, timeout=60)
-        assert result.returncode == 2 and result.stderr.startswith(f"imutrack serve: {path}") and expected in result.stderr, result.stderr
-        assert result.stderr.count("\n") == 1 and result.stdout == ""
+        status, out, err = imutrack("serve", "--params", path, "--port", "0", timeout=60)
+        assert status == 2 and err.startswith(f"imutrack serve: {path}") and expected in err, err
+        assert err.count("\n") == 1 and out == ""

@@ -2,7 +2,6 @@
 
 import itertools
 import json
-import socket
 from urllib.parse import parse_qsl, urlsplit
 
 import pytest
@@ -13,7 +12,6 @@ from imutrack.simulator.phone import PhoneSensors, PhyphoxEmulator
 from support import Running, wait_for
 from support.phone import (
     FreezingProxy,
-    GarbageServer,
     Truth,
     check_against_truth,
     integration_error,
@@ -126,14 +124,7 @@ def test_a_new_session_restarts_from_full(emulator):
     assert all(b > a for a, b in itertools.pairwise(t))
 
 
-def test_nobody_listening_and_options():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    source = PhyphoxSource("127.0.0.1", port)
-    with Running(source):
-        wait_for(lambda: source.status()["reconnect_attempts"] >= 2, "attempts")
-    assert not source.status()["live"] and source.status()["last_error"]
+def test_buffer_names_and_options():
     custom = PhyphoxSource("phone", 80, gyro=("wx", "wy", "wz", "tw"), acc=None, mag=None)
     assert custom.name == "phyphox://phone:80" and custom.sensors == {"gyr"}
     assert dict(parse_qsl(urlsplit(custom.request_url()).query)) == {
@@ -141,17 +132,6 @@ def test_nobody_listening_and_options():
     for bad in ({"port": 0}, {"gyro": None}, {"gyro": ("a", "b", "c")}, {"acc": ("a", "b", "c", "d&e")}):
         with pytest.raises((ValueError, TypeError)):
             PhyphoxSource("127.0.0.1", **{"port": 8080, **bad})
-
-
-def test_a_garbled_reply_is_an_error_not_a_crash():
-    server = GarbageServer()
-    try:
-        source = PhyphoxSource("127.0.0.1", server.port)
-        with Running(source):
-            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
-        assert source.status()["last_error"] and source.status()["samples"] == 0
-    finally:
-        server.close()
 
 
 def test_a_phone_gone_silent_times_out_and_resumes(emulator):

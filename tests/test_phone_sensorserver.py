@@ -3,7 +3,6 @@
 import itertools
 import json
 import math
-import socket
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import pytest
@@ -14,7 +13,6 @@ from imutrack.simulator.phone import PhoneSensors, SensorServerEmulator
 from support import Running, wait_for
 from support.phone import (
     FreezingProxy,
-    GarbageServer,
     Truth,
     check_against_truth,
     integration_error,
@@ -100,18 +98,6 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
     assert all(b > a for a, b in itertools.pairwise(t))
 
 
-def test_nobody_listening_counts_attempts_and_stops_promptly():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # free once closed: nothing listens there
-    source = SensorServerSource("127.0.0.1", port)
-    with Running(source):
-        wait_for(lambda: source.status()["reconnect_attempts"] >= 2, "attempts")
-    status = source.status()
-    assert not status["live"] and not status["connected"] and status["samples"] == 0
-    assert "cannot connect" in status["last_error"]
-
-
 def test_subscription_url_and_options():
     path = sensorserver_path(["android.sensor.gyroscope", "android.sensor.accelerometer"])
     parts = urlsplit(path)
@@ -134,17 +120,6 @@ def test_gyro_only_subscription(emulator):
         wait_for(lambda: len(run.samples) >= 100, "samples")
     assert all(s.acc is None and s.mag is None for s in run.samples)
     assert source.status()["merge"]["events"]["acc"] == 0
-
-
-def test_a_garbled_reply_is_an_error_not_a_crash():
-    server = GarbageServer()
-    try:
-        source = SensorServerSource("127.0.0.1", server.port)
-        with Running(source):
-            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
-        assert source.status()["last_error"] and source.status()["samples"] == 0
-    finally:
-        server.close()
 
 
 def test_a_phone_gone_silent_is_found_by_keepalive_and_resumes(emulator):

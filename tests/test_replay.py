@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import threading
 
 import numpy as np
@@ -12,8 +11,9 @@ from imutrack.drivers import open_source
 from imutrack.drivers.logs import CsvLogWriter, Recording
 from imutrack.drivers.replay import ReplaySource
 from imutrack.drivers.source import Source
-from imutrack.errors import LogFormatError, SourceUrlError
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import Sample, SampleBatch, Vec3
+from support import url_problem
 
 
 class FakeTime:
@@ -88,7 +88,8 @@ def test_timestamp_faults_are_counted_and_never_give_zero_or_negative_dt():
     times = [s.t for _, s in got]
     assert times == [0.0, 0.01, 0.02, 0.03, 1.0, 1.02]
     assert (np.diff(times) > 0).all()
-    assert src.status()["time"] == {"invalid": 2, "repeat": 1, "backward": 1, "gap": 1, "jump": 0, "period_s": pytest.approx(0.01)}
+    assert src.status()["time"] == {"invalid": 2, "repeat": 1, "backward": 1, "gap": 1, "jump": 0,
+                                    "period_s": pytest.approx(0.01)}
     assert np.isfinite([v for _, s in got for v in s.gyr]).all()
 
 
@@ -129,7 +130,7 @@ def test_refused_samples_are_offered_again_until_taken():
     refusals = iter([True, False, False] + [True] * 20)  # refuse the 2nd sample twice
     got = play(src, accept=lambda s: next(refusals))
     st = src.status()
-    assert st["waits"] == 2 and st["delivered"] == 10
+    assert st["waits"] == 2 and st["samples"] == 10
     assert [s.t for _, s in got] == [0.0] + [0.01] * 3 + [round(0.01 * k, 10) for k in range(2, 10)]
 
 
@@ -185,8 +186,7 @@ def test_replay_urls(tmp_path):
         ("replay:f?format=xls", "format must be one of imutrack-csv, broad"),
         ("replay:f?colour=red", "unknown option 'colour' (valid: speed, loop, format, sort, protocol, rate)"),
     ]:
-        with pytest.raises(SourceUrlError, match=re.escape(message)):
-            open_source(bad)
+        assert message in url_problem(bad)
     with pytest.raises(LogFormatError, match="no such file"):
         open_source(f"replay:{tmp_path / 'missing.csv'}")
 

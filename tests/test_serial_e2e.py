@@ -14,6 +14,7 @@ import math
 import re
 import signal
 import subprocess
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ import pytest
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator.profiles import ConstantRate
 from support import IMUTRACK
-from support.serving import get_json, wait_for
+from support.serving import get_json, imutrack_serve, wait_for_json
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = ConstantRate().rate  # rad/s, the "constant" profile's body rate
@@ -62,6 +63,16 @@ def stop(process):
             process.wait()
 
 
+@contextmanager
+def simulated_device(*args):
+    """``imutrack simulate --profile constant --ideal --pty ARGS`` running: yields the pty's path."""
+    sim = launch("simulate", "--profile", "constant", "--ideal", "--pty", *args)
+    try:
+        yield first_match(sim, r"device at [\d.]+ Hz on (\S+)")
+    finally:
+        stop(sim)
+
+
 def distance_to_truth_curve(q):
     """Smallest angle (rad) between q and the true orientations exp(w tau / 2), tau >= 0."""
     period = 2 * math.pi / np.linalg.norm(RATE)
@@ -70,36 +81,23 @@ def distance_to_truth_curve(q):
 
 
 def served(url):
-    doc = wait_for(
-        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > 0 else None)(get_json(url + "/orientation")),
-        what="an estimate",
-    )
+    doc = wait_for_json(url + "/orientation", lambda doc: doc["samples"] > 0, what="an estimate")
     return doc, np.array([doc["quaternion"][c] for c in "wxyz"])
 
 
 @pytest.mark.parametrize("protocol", sorted(PROTOCOLS))
 def test_simulated_device_on_a_pty_is_served_correctly(protocol):
     encoder_options, url_options = PROTOCOLS[protocol]
-    sim = launch("simulate", "--profile", "constant", "--ideal", "--protocol", protocol, "--pty",
-                 *[f"--option={o}" for o in encoder_options])
-    server = None
-    try:
-        pty = first_match(sim, r"device at [\d.]+ Hz on (\S+)")
-        server = launch("serve", "--source", f"serial://{pty}?protocol={protocol}{url_options}", "--mode", "marg",
-                        "--port", 0)
-        url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
-        wait_for(
-            lambda: get_json(url + "/orientation")[0] == 200 and get_json(url + "/orientation")[1]["samples"] > 200,
-            what="200 samples",
-        )
+    with (
+        simulated_device("--protocol", protocol, *[f"--option={o}" for o in encoder_options]) as pty,
+        imutrack_serve("--source", f"serial://{pty}?protocol={protocol}{url_options}", "--mode", "marg",
+                       "--port", 0) as url,
+    ):
+        wait_for_json(url + "/orientation", lambda doc: doc["samples"] > 200, what="200 samples")
         first, q1 = served(url)
-        wait_for(lambda: get_json(url + "/orientation")[1]["t"] > first["t"] + 0.5, what="half a second more")
+        wait_for_json(url + "/orientation", lambda doc: doc["t"] > first["t"] + 0.5, what="half a second more")
         second, q2 = served(url)
         _, health = get_json(url + "/health")
-    finally:
-        if server is not None:
-            stop(server)
-        stop(sim)
     assert first["mode"] == "marg" and first["source"] == "serial"
     # Absolute: each estimate is a true orientation (quantisation of the wire format allowed for).
     for q in (q1, q2):
@@ -116,21 +114,10 @@ def test_simulated_device_on_a_pty_is_served_correctly(protocol):
 
 
 def test_auto_detects_the_protocol():
-    sim = launch("simulate", "--profile", "constant", "--ideal", "--protocol", "vectornav", "--pty")
-    server = None
-    try:
-        pty = first_match(sim, r"on (\S+)")
-        server = launch("serve", "--source", f"serial://{pty}", "--port", 0)
-        url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
+    with simulated_device("--protocol", "vectornav") as pty, imutrack_serve("--source", f"serial://{pty}",
+                                                                            "--port", 0) as url:
         served(url)
-        health = wait_for(
-            lambda: (lambda h: h if h["source"]["protocol"] == "vectornav" else None)(get_json(url + "/health")[1]),
-            what="detection",
-        )
-    finally:
-        if server is not None:
-            stop(server)
-        stop(sim)
+        health = wait_for_json(url + "/health", lambda h: h["source"]["protocol"] == "vectornav", what="detection")
     assert health["mode"] == "marg"
 
 
@@ -138,33 +125,22 @@ def test_unplug_and_replug(tmp_path):
     """Closing the pty is a USB unplug: the source reports it, retries, and resumes on the new device."""
     link = tmp_path / "usb-imutrack-sim-if00"
     sim = launch("simulate", "--profile", "constant", "--ideal", "--pty", "--link", link)
-    server = None
     try:
         first_match(sim, r"on (\S+)")
-        server = launch("serve", "--source", f"serial://{link}?protocol=imutrack", "--port", 0)
-        url = first_match(server, r"(http://127\.0\.0\.1:\d+)")
-        before, _ = served(url)
-        stop(sim)  # unplug
-        unplugged = wait_for(
-            lambda: (lambda h: h if not h["source"]["connected"] else None)(get_json(url + "/health")[1]),
-            what="disconnected",
-        )
-        assert unplugged["live"] is False and unplugged["source"]["last_error"]
-        wait_for(lambda: get_json(url + "/health")[1]["source"]["reconnect_attempts"] >= 2, what="reconnect attempts")
-        sim = launch("simulate", "--profile", "constant", "--ideal", "--pty", "--link", link)  # replug
-        first_match(sim, r"on (\S+)")
-        replugged = wait_for(
-            lambda: (lambda h: h if h["live"] and h["source"]["reconnects"] >= 1 else None)(
-                get_json(url + "/health")[1]),
-            what="live again",
-        )
-        after = wait_for(
-            lambda: (lambda d: d if d["samples"] > before["samples"] + 50 else None)(get_json(url + "/orientation")[1]),
-            what="new samples",
-        )
+        with imutrack_serve("--source", f"serial://{link}?protocol=imutrack", "--port", 0) as url:
+            before, _ = served(url)
+            stop(sim)  # unplug
+            unplugged = wait_for_json(url + "/health", lambda h: not h["source"]["connected"], what="disconnected")
+            assert unplugged["live"] is False and unplugged["source"]["last_error"]
+            wait_for_json(url + "/health", lambda h: h["source"]["reconnect_attempts"] >= 2,
+                          what="reconnect attempts")
+            sim = launch("simulate", "--profile", "constant", "--ideal", "--pty", "--link", link)  # replug
+            first_match(sim, r"on (\S+)")
+            replugged = wait_for_json(url + "/health", lambda h: h["live"] and h["source"]["reconnects"] >= 1,
+                                      what="live again")
+            after = wait_for_json(url + "/orientation", lambda doc: doc["samples"] > before["samples"] + 50,
+                                  what="new samples")
     finally:
-        if server is not None:
-            stop(server)
         stop(sim)
     assert replugged["source"]["connected"] is True
     assert after["t"] > before["t"]  # the outage was not integrated as a negative or huge step
@@ -172,17 +148,13 @@ def test_unplug_and_replug(tmp_path):
 
 
 def test_record_raw_capture_replays_through_the_parser(tmp_path):
-    sim = launch("simulate", "--profile", "constant", "--ideal", "--protocol", "imutrack", "--pty")
     log, raw = tmp_path / "rec.csv", tmp_path / "rec.bin"
-    try:
-        pty = first_match(sim, r"on (\S+)")
+    with simulated_device("--protocol", "imutrack") as pty:
         status = subprocess.run(
             [IMUTRACK, "record", "--source", f"serial://{pty}?protocol=imutrack", "--duration", "1.5", "-o", str(log),
              "--raw", str(raw)],
             cwd=REPO, capture_output=True, text=True, timeout=60,
         )
-    finally:
-        stop(sim)
     assert status.returncode == 0, status.stderr
     from imutrack.drivers.logs import open_log
 

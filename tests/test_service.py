@@ -2,8 +2,6 @@
 
 import json
 import math
-import re
-import signal
 import subprocess
 import urllib.request
 from pathlib import Path
@@ -15,13 +13,11 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample, Vec3
 from imutrack.service.app import create_app
-from imutrack.drivers import open_source
-from imutrack.errors import SourceUrlError
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.source import SimSource
 from support import IMUTRACK, FailingFilter, SilentSource
-from support.serving import get_json, post_json, running_server, wait_for
+from support.serving import get_json, imutrack_serve, post_json, running_server, wait_for, wait_for_json
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -144,42 +140,12 @@ def test_stop_processes_every_accepted_sample():
     assert tracker.buffer.accepted == 500 and tracker.integrated == 500
 
 
-def test_source_urls():
-    assert isinstance(open_source("sim"), SimSource)
-    sim = open_source("sim:coning?rate=100&seed=4")
-    assert sim.rate_hz == 100.0 and sim.profile_name == "coning"
-    for bad, message in [
-        ("nope:x", "unknown source kind"),
-        ("sim:wobble", "unknown motion profile"),
-        ("sim?rate=fast", "rate must be a number > 0, got 'fast'"),
-        ("sim?rate=-5", "rate must be a number > 0, got '-5'"),
-        ("sim?colour=red", "unknown option"),
-    ]:
-        with pytest.raises(SourceUrlError, match=message):
-            open_source(bad)
-
-
 def test_imutrack_serve_command():
     """The installed entry point's code, run as a process: serve, query, stop on SIGINT."""
-    process = subprocess.Popen(
-        [IMUTRACK, "serve", "--port", "0"],
-        cwd=REPO,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        line = process.stdout.readline()
-        match = re.search(r"http://127\.0\.0\.1:(\d+)", line)
-        assert match, line + process.stderr.read()
-        url = match.group(0)
-        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")),
-                        what="first estimate")
-        assert set(body) >= {"t", "quaternion", "euler_deg", "frame", "source", "samples", "rate_hz"}
-        assert body["source"] == "sim"
-    finally:
-        process.send_signal(signal.SIGINT)
-        assert process.wait(20) == 0
+    with imutrack_serve("--port", "0") as url:
+        body = wait_for_json(url + "/orientation", what="first estimate")
+    assert set(body) >= {"t", "quaternion", "euler_deg", "frame", "source", "samples", "rate_hz"}
+    assert body["source"] == "sim"
 
 
 def test_serve_refuses_a_bad_source_clearly():
@@ -202,10 +168,7 @@ def test_marg_estimate_is_absolute_and_tare_and_reset_work():
     source = SimSource(Static(q_true), rate_hz=200.0, seed=1, speed=8.0)
     tracker = Tracker(source, FusionFilter())
     with running_server(create_app(tracker)) as url:
-        doc = wait_for(
-            lambda: (lambda r: r[1] if r[0] == 200 and r[1]["t"] > 5.0 else None)(get_json(url + "/orientation")),
-            what="5 s of data",
-        )
+        doc = wait_for_json(url + "/orientation", lambda doc: doc["t"] > 5.0, what="5 s of data")
         q = np.array([doc["quaternion"][c] for c in "wxyz"])
         assert doc["mode"] == "marg" and "heading absolute" in doc["absolute"]
         assert math.degrees(quat.angle_between(q, q_true)) < 1.0

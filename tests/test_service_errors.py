@@ -3,6 +3,7 @@
 import json
 import threading
 
+from imutrack.drivers import open_source
 from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 from imutrack.errors import ConfigError, UsageError
 from imutrack.orientation.fusion import FusionFilter
@@ -10,7 +11,6 @@ from imutrack.orientation.sample import Sample, Vec3
 from imutrack.service.api.errors import ErrorModel
 from imutrack.service.app import create_app
 from imutrack.service.settings import Settings
-from imutrack.drivers import open_source
 from imutrack.service.tracker import Tracker
 from support import SilentSource
 from support.serving import get_json, request_json, running_server
@@ -44,7 +44,8 @@ def test_every_kind_of_error_has_the_one_shape():
         assert headers["allow"] == "POST" and "allowed: POST" in body["message"]
         body = assert_error(*request_json(url + "/tare?kind=sideways", "POST", b"")[:2], 422, "invalid_request")
         assert body["message"] == "query.kind: Input should be 'heading' or 'full'"
-        assert body["detail"] == [{"loc": ["query", "kind"], "msg": "Input should be 'heading' or 'full'", "type": "literal_error"}]
+        assert body["detail"] == [{"loc": ["query", "kind"], "msg": "Input should be 'heading' or 'full'",
+                                   "type": "literal_error"}]
         body = assert_error(*get_json(url + "/stream?hz=0"), 422, "invalid_request")
         assert body["detail"][0]["loc"] == ["query", "hz"]
         body = assert_error(*request_json(url + "/push/sensorlogger", "POST", b"{not json")[:2], 400, "bad_body")
@@ -95,7 +96,8 @@ def test_the_openapi_document_gives_every_error_the_one_model():
     with running_server(create_app(Tracker(open_source("sensorlogger:"), FusionFilter()))) as url:
         _, openapi = get_json(url + "/openapi.json")
     schemas = openapi["components"]["schemas"]
-    assert "HTTPValidationError" not in schemas and set(schemas["ErrorModel"]["properties"]) == {"error", "message", "detail"}
+    assert "HTTPValidationError" not in schemas
+    assert set(schemas["ErrorModel"]["properties"]) == {"error", "message", "detail"}
     errors = 0
     for path, operations in openapi["paths"].items():
         for method, operation in operations.items():

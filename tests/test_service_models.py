@@ -4,16 +4,18 @@ import json
 import urllib.request
 
 import pytest
+from pydantic import ValidationError
+
+from imutrack.drivers import open_source
+from imutrack.drivers.logs import CsvLogWriter
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample, Vec3
 from imutrack.service.api.models import HealthModel, OrientationModel
 from imutrack.service.app import create_app
-from imutrack.drivers import open_source
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.profiles import make_profile
 from imutrack.simulator.source import SimSource
-from pydantic import ValidationError
 from support import FailingFilter, SilentSource
 from support.serving import get_json, post_json, request_json, running_server, wait_for
 
@@ -95,3 +97,24 @@ def test_health_validates_with_a_push_source_and_after_an_estimator_failure():
     broken = {**health, "samples": {**health["samples"], "lost": 3}}
     with pytest.raises(ValidationError):
         HealthModel.model_validate(broken, strict=True)
+
+
+def test_every_kind_of_source_reports_health_in_the_one_vocabulary(tmp_path):
+    """The source block validates for each driver: the shared names are typed, the time faults closed."""
+    log = tmp_path / "log.csv"
+    with CsvLogWriter(log, ("gyr",), {"rate_hz": 100}) as writer:
+        for k in (0, 1, 1, 3):  # a repeated time
+            writer.write(Sample(0.01 * k, Vec3(0.0, 0.0, 0.1)))
+    urls = ["sim", f"replay:{log}?speed=max", "serial:///dev/null?protocol=imutrack", "sensorserver://127.0.0.1:9",
+            "phyphox://127.0.0.1:9", "sensorlogger:"]
+    for url in urls:
+        health = Tracker(open_source(url), FusionFilter()).health()
+        HealthModel.model_validate(health, strict=True)
+        assert health["source"]["samples"] == 0, url
+    replay = Tracker(open_source(f"replay:{log}"), FusionFilter()).health()
+    assert replay["source"]["time"]["repeat"] == 1
+    old = {**replay, "source": {**replay["source"], "time": {**replay["source"]["time"], "repeats": 1}}}
+    with pytest.raises(ValidationError):
+        HealthModel.model_validate(old, strict=True)
+    with running_server(create_app(Tracker(SilentSource(), FusionFilter()))) as url:
+        assert set(assert_health(url)["source"]) == {"kind", "name", "live", "samples"}  # no null for what it lacks

@@ -9,11 +9,10 @@ import math
 
 import pytest
 
+from imutrack.drivers import open_source
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.service.app import create_app
-from imutrack.drivers import open_source
-from imutrack.errors import SourceUrlError
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import (
@@ -23,7 +22,7 @@ from imutrack.simulator.phone import (
     SensorServerEmulator,
 )
 from imutrack.simulator.profiles import Static
-from support.serving import get_json, post_json, running_server, wait_for
+from support.serving import get_json, post_json, running_server, wait_for_json
 
 Q_TRUE = quat.from_euler_zyx([-2.0, 0.4, -0.6])
 
@@ -33,11 +32,8 @@ def phone():
 
 
 def served_attitude(url: str, minimum_samples: int = 400) -> dict:
-    return wait_for(
-        lambda: (lambda r: r[1] if r[0] == 200 and r[1]["samples"] > minimum_samples else None)(
-            get_json(url + "/orientation")),
-        what=f"{minimum_samples} samples",
-    )
+    return wait_for_json(url + "/orientation", lambda doc: doc["samples"] > minimum_samples,
+                         what=f"{minimum_samples} samples")
 
 
 def angle_to_truth(doc) -> float:
@@ -83,12 +79,6 @@ def test_push_endpoint_exists_only_while_a_push_source_runs():
         _, openapi = get_json(url + "/openapi.json")
     assert status == 404 and answer["error"] == "not_found" and "/push/sensorlogger" in answer["message"]
     assert not any(path.startswith("/push") for path in openapi["paths"])
-
-
-@pytest.mark.parametrize("bad", ["sensorserver://", "phyphox://host:notaport", "sensorlogger:?platform=windows"])
-def test_bad_phone_urls_are_clear_errors(bad):
-    with pytest.raises(SourceUrlError):
-        open_source(bad)
 
 
 def test_push_endpoint_refuses_an_oversized_batch():

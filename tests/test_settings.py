@@ -1,22 +1,21 @@
 """The service's settings: flags over IMUTRACK_* environment over defaults, each reaching what it bounds."""
 
 import os
-import re
-import signal
 import subprocess
 import time
 from pathlib import Path
 
 import pytest
+
+from imutrack.drivers import open_source
 from imutrack.errors import ConfigError
 from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample, Vec3
 from imutrack.service.app import create_app
 from imutrack.service.settings import DEFAULTS, Settings
-from imutrack.drivers import open_source
 from imutrack.service.tracker import Tracker
 from support import IMUTRACK, SilentSource
-from support.serving import get_json, request_json, running_server, wait_for
+from support.serving import imutrack_serve, request_json, running_server, wait_for_json
 
 
 @pytest.fixture
@@ -36,7 +35,8 @@ def test_defaults_environment_and_flags_in_that_order(clean_env):
     clean_env.setenv("IMUTRACK_MODE", "imu")
     clean_env.setenv("IMUTRACK_STREAM_KEEPALIVE_S", "0.5")
     from_env = Settings.resolve()
-    assert (from_env.port, from_env.buffer_capacity, from_env.mode, from_env.stream_keepalive_s) == (9001, 64, "imu", 0.5)
+    read = (from_env.port, from_env.buffer_capacity, from_env.mode, from_env.stream_keepalive_s)
+    assert read == (9001, 64, "imu", 0.5)
     # A flag given wins; one not given (None) leaves the environment's value.
     flagged = Settings.resolve(port="9002", mode="marg", buffer_capacity=None)
     assert (flagged.port, flagged.mode, flagged.buffer_capacity) == (9002, "marg", 64)
@@ -54,7 +54,8 @@ def test_a_flag_hides_a_bad_environment_value(clean_env):
     [
         ({"port": "70000"}, "--port (IMUTRACK_PORT): Input should be less than or equal to 65535, got '70000'"),
         ({"mode": "9d"}, "--mode (IMUTRACK_MODE): Input should be 'auto', 'gyro', 'imu' or 'marg', got '9d'"),
-        ({"buffer_capacity": "0"}, "--buffer-capacity (IMUTRACK_BUFFER_CAPACITY): Input should be greater than or equal to 1"),
+        ({"buffer_capacity": "0"},
+         "--buffer-capacity (IMUTRACK_BUFFER_CAPACITY): Input should be greater than or equal to 1"),
         ({"stale_after_s": "soon"}, "--stale-after-s (IMUTRACK_STALE_AFTER_S): Input should be a valid number"),
     ],
 )
@@ -64,27 +65,15 @@ def test_invalid_settings_are_one_line_naming_flag_and_variable(clean_env, flags
     assert str(error.value).startswith(expected) and "\n" not in str(error.value)
 
 
-def serve(*args, env=None):
-    """``imutrack serve --port 0 ARGS``: (process, base URL)."""
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
-    environment.update(env or {})
-    process = subprocess.Popen([IMUTRACK, "serve", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=environment)
-    line = process.stdout.readline()
-    match = re.search(r"http://127\.0\.0\.1:\d+", line)
-    if not match:
-        process.kill()
-        raise AssertionError(line + process.stderr.read())
-    return process, match.group(0)
+def environment(**variables) -> dict:
+    """This process's environment without its IMUTRACK_* variables, plus ``variables``."""
+    return {**{k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}, **variables}
 
 
 def served_mode(*args, env=None) -> str:
-    process, url = serve(*args, env=env)
-    try:
-        doc = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="an estimate")
-    finally:
-        process.send_signal(signal.SIGINT)
-        assert process.wait(20) == 0
-    return doc["mode"]
+    """The mode of the first estimate ``imutrack serve ARGS`` serves with ``env`` (IMUTRACK_* variables)."""
+    with imutrack_serve(*args, env=environment(**(env or {}))) as url:
+        return wait_for_json(url + "/orientation", what="an estimate")["mode"]
 
 
 def test_serve_takes_the_environment_and_its_flags_win():
@@ -102,8 +91,8 @@ def test_serve_takes_the_environment_and_its_flags_win():
     ],
 )
 def test_serve_refuses_bad_settings_in_one_line(args, env, named):
-    environment = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
-    result = subprocess.run([IMUTRACK, "serve", *args], capture_output=True, text=True, timeout=60, env={**environment, **env})
+    result = subprocess.run([IMUTRACK, "serve", *args], capture_output=True, text=True, timeout=60,
+                            env=environment(**env))
     assert result.returncode == 2 and result.stdout == ""
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"imutrack serve: {named}: "), result.stderr
@@ -136,7 +125,8 @@ def test_the_stream_keepalive_period_is_the_setting():
 def test_buffer_capacity_and_staleness_reach_the_tracker():
     tracker = Tracker(SilentSource(), FusionFilter(mode="gyro"), buffer_capacity=3)
     accepted = [tracker.buffer.put(Sample(0.01 * k, Vec3(0.0, 0.0, 0.0))) for k in range(5)]
-    assert accepted == [True, True, True, False, False] and tracker.health()["samples"]["dropped"]["buffer_overflow"] == 2
+    assert accepted == [True, True, True, False, False]
+    assert tracker.health()["samples"]["dropped"]["buffer_overflow"] == 2
     # A live source counts as live only while its last sample is younger than stale_after_s.
     fresh = Tracker(SilentSource(), FusionFilter(), stale_after_s=1e9)
     stale = Tracker(SilentSource(), FusionFilter(), stale_after_s=1e-9)

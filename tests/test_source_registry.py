@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import pytest
+
 from imutrack.drivers import known_schemes, open_source, register_scheme, registry, replay, serial_source
 from imutrack.drivers.logs import CsvLogWriter
 from imutrack.drivers.phone import phyphox, sensorlogger, sensorserver
@@ -133,6 +134,8 @@ def test_sim_urls():
     assert isinstance(sim, SimSource)
     assert (sim.rate_hz, sim.seed, sim.speed, sim.profile_name) == (100.0, 4, 2.0, "coning")
     assert open_source("sim").profile_name == "random"
+    assert url_problem("sim?rate=fast") == "rate must be a number > 0, got 'fast'"
+    assert url_problem("sim?rate=-5") == "rate must be a number > 0, got '-5'"
     assert url_problem("sim?seed=-1") == "seed must be an integer >= 0, got '-1'"
     assert url_problem("sim?seed=1.5") == "seed must be an integer >= 0, got '1.5'"
     assert url_problem("sim:wobble").startswith("unknown motion profile 'wobble'; known: ")

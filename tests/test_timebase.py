@@ -6,6 +6,7 @@ import math
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
 from imutrack.orientation.timebase import FAULTS, Step, StepClock, classify_step, classify_times, fault_counts
 
 
@@ -18,7 +19,7 @@ def test_regular_stream():
     out = steps(clock, [0.0, 0.01, 0.02, 0.03])
     assert out[0] == 0.0 and all(math.isclose(d, 0.01) for d in out[1:])
     assert math.isclose(clock.period, 0.01)
-    assert not any(clock.counters().values())
+    assert not any(clock.stats().values())
 
 
 def test_repeats_and_small_backward_steps_are_dropped():
@@ -26,27 +27,27 @@ def test_repeats_and_small_backward_steps_are_dropped():
     out = steps(clock, [0.0, 0.01, 0.01, 0.005, 0.02])
     assert out[2] is None and out[3] is None
     assert math.isclose(out[4], 0.01)  # measured from the last accepted time, 0.01
-    assert clock.counters()["repeat"] == 1 and clock.counters()["backward"] == 1
+    assert clock.stats()["repeat"] == 1 and clock.stats()["backward"] == 1
 
 
 def test_gap_is_not_integrated_over():
     clock = StepClock(nominal_period_s=0.01, max_gap_s=0.25)
     out = steps(clock, [0.0, 0.01, 5.0, 5.01])
     assert out[2] == 0.0 and math.isclose(out[3], 0.01)
-    assert clock.counters()["gap"] == 1
+    assert clock.stats()["gap"] == 1
 
 
 def test_clock_reset_resynchronises():
     clock = StepClock(nominal_period_s=0.01)
     out = steps(clock, [100.0, 100.01, 3.0, 3.01])
     assert out[2] == 0.0 and math.isclose(out[3], 0.01)
-    assert clock.counters()["jump"] == 1
+    assert clock.stats()["jump"] == 1
 
 
 def test_non_finite_time_is_dropped():
     clock = StepClock()
     assert steps(clock, [0.0, math.nan, math.inf, 0.01])[1:3] == [None, None]
-    assert clock.counters()["invalid"] == 2
+    assert clock.stats()["invalid"] == 2
 
 
 def test_no_step_is_ever_negative_or_huge():
@@ -133,6 +134,6 @@ def test_every_counter_speaks_the_one_vocabulary():
     gyr = np.zeros((len(t), 3))
     replay = ReplaySource(Recording(SampleBatch(np.array(t), gyr, None, None), format="test"), speed="max")
     expected = {"invalid": 1, "repeat": 1, "backward": 1, "gap": 0, "jump": 0}
-    assert clock.counters() == expected
+    assert clock.stats() == expected
     assert {k: v for k, v in guard.stats().items() if k != "period_s"} == expected
     assert {k: v for k, v in replay.status()["time"].items() if k != "period_s"} == expected

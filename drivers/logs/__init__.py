@@ -6,10 +6,11 @@ LogFormatError naming the file and line; a missing optional package (h5py, scipy
 MissingDependencyError naming the extra to install.
 """
 
+from imutrack.errors import LogFormatError, MissingDependencyError
+
 from .capture import read_capture
 from .csvlog import CsvLogWriter, read_imutrack_csv
 from .detect import READERS, detect_format, open_log
-from imutrack.errors import LogFormatError, MissingDependencyError
 from .recording import Recording
 
 __all__ = [

@@ -13,9 +13,9 @@ import os
 
 import numpy as np
 
+from imutrack.errors import LogFormatError, require
 from imutrack.orientation.sample import SampleBatch
 
-from imutrack.errors import LogFormatError, require
 from .recording import Recording
 
 __all__ = ["read_broad", "is_broad_head", "HDF5_MAGIC", "MAT_MAGIC"]
@@ -29,7 +29,7 @@ def _load_hdf5(name: str) -> tuple[dict, float | None]:
     h5py = require("h5py", "h5", "reading BROAD HDF5 files")
     try:
         with h5py.File(name, "r") as f:
-            arrays = {k: np.asarray(f[k]) for k in _DATASETS if k in f}
+            arrays: dict[str, np.ndarray | str] = {k: np.asarray(f[k]) for k in _DATASETS if k in f}
             rate = f.attrs.get("sampling_rate")
             info = f.attrs.get("info", "")
             arrays["info"] = info.decode("utf-8", "replace") if isinstance(info, bytes) else str(info)

@@ -15,10 +15,10 @@ import os
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
 from ..protocols import make_parser
-from imutrack.errors import LogFormatError
 from .recording import Recording
 
 __all__ = ["read_capture"]

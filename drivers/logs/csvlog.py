@@ -34,19 +34,20 @@ import math
 import os
 import time
 import warnings
+from collections.abc import Callable, Iterable
 from datetime import datetime, timezone
-from typing import Callable, Iterable
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import Sample, SampleBatch
 
-from imutrack.errors import LogFormatError
 from .merge import measured_rate
 from .recording import Recording
 from .table import parse_table, timed
 
-__all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv", "is_imutrack_csv"]
+__all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv",
+           "is_imutrack_csv"]
 
 FORMAT = "imutrack-log"
 VERSION = 1
@@ -90,6 +91,25 @@ def _fields(v, n: int) -> list[str]:
         return [""] * n
     values = [float(x) for x in v]
     return [repr(x) for x in values] if all(map(math.isfinite, values)) else [""] * n
+
+
+def _truncate_partial_line(fd: int) -> int:
+    """Cut an unterminated last line off the file open as ``fd``; return the remaining size."""
+    size = os.fstat(fd).st_size
+    if size == 0:
+        return 0
+    chunk = min(size, 1 << 16)
+    tail = os.pread(fd, chunk, size - chunk)
+    while not tail.endswith(b"\n"):
+        cut = tail.rfind(b"\n")
+        if cut >= 0 or chunk == size:
+            keep = size - chunk + cut + 1
+            os.ftruncate(fd, keep)
+            os.fsync(fd)
+            return keep
+        chunk = min(size, chunk * 4)
+        tail = os.pread(fd, chunk, size - chunk)
+    return size
 
 
 class CsvLogWriter:
@@ -136,12 +156,13 @@ class CsvLogWriter:
         self.rows_written = 0
         self.rows_rejected = 0
         header = ",".join(self.columns) + "\n"
-        self._fd: int | None = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        self._fd: int | None = fd
         try:
-            existing = self._truncate_partial_line()
+            existing = _truncate_partial_line(fd)
             self._state = (existing, [])
             if existing:
-                self._check_header(header)
+                self._check_header(fd, header)
             else:
                 meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
@@ -150,31 +171,13 @@ class CsvLogWriter:
                 self._state[1].append("".join(lines) + header)
                 self.flush()
         except BaseException:
-            os.close(self._fd)
+            os.close(fd)
             self._fd = None
             raise
         self._last_flush = self._clock()
 
-    def _truncate_partial_line(self) -> int:
-        """Cut an unterminated last line off an existing file; return the remaining size."""
-        size = os.fstat(self._fd).st_size
-        if size == 0:
-            return 0
-        chunk = min(size, 1 << 16)
-        tail = os.pread(self._fd, chunk, size - chunk)
-        while not tail.endswith(b"\n"):
-            cut = tail.rfind(b"\n")
-            if cut >= 0 or chunk == size:
-                keep = size - chunk + cut + 1
-                os.ftruncate(self._fd, keep)
-                os.fsync(self._fd)
-                return keep
-            chunk = min(size, chunk * 4)
-            tail = os.pread(self._fd, chunk, size - chunk)
-        return size
-
-    def _check_header(self, header: str) -> None:
-        head = os.pread(self._fd, 1 << 16, 0).decode("utf-8", "replace")
+    def _check_header(self, fd: int, header: str) -> None:
+        head = os.pread(fd, 1 << 16, 0).decode("utf-8", "replace")
         lines = head.split("\n")
         if not lines[0].startswith(_SIGNATURE):
             raise ValueError(f"{self.path}: exists and is not an imutrack log; not appending")
@@ -254,7 +257,7 @@ class CsvLogWriter:
             if fd is not None:
                 os.close(fd)
 
-    def __enter__(self) -> "CsvLogWriter":
+    def __enter__(self) -> CsvLogWriter:
         return self
 
     def __exit__(self, *exc) -> None:

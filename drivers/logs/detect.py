@@ -13,11 +13,12 @@ from __future__ import annotations
 import inspect
 from pathlib import Path
 
+from imutrack.errors import LogFormatError, UsageError
+
 from .broad import is_broad_head, read_broad
 from .bundle import Bundle
 from .capture import read_capture
 from .csvlog import is_imutrack_csv, read_imutrack_csv
-from imutrack.errors import LogFormatError, UsageError
 from .euroc import find_euroc_imu, is_euroc_header, read_euroc
 from .phyphox import is_phyphox_bundle, is_phyphox_header, read_phyphox
 from .recording import Recording

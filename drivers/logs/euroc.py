@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
-from imutrack.errors import LogFormatError
 from .merge import interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import Table, parse_table, timed

@@ -22,10 +22,10 @@ import re
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
 from .bundle import Bundle
-from imutrack.errors import LogFormatError
 from .merge import interpolate_linear, measured_rate
 from .recording import Recording
 from .table import STANDARD_GRAVITY, Table, parse_table, timed
@@ -119,7 +119,7 @@ def read_phyphox(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recor
     extra = {
         s: interpolate_linear(t, *streams[s], gap_periods=gap_periods) if s in streams else None for s in ("acc", "mag")
     }
-    meta = {
+    meta: dict[str, object] = {
         "format": "phyphox",
         "path": str(path),
         "device": _device(bundle),

@@ -27,10 +27,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
 from .bundle import Bundle
-from imutrack.errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import parse_table, timed
@@ -55,7 +55,8 @@ class _Stream:
     """One sensor file: times (ns, sorted) and its value columns by name."""
 
     def __init__(self, bundle: Bundle, member: str, columns: list[str], sort: bool) -> None:
-        table, self.ns = timed(parse_table(bundle.read_text(member), bundle.label(member)), "time", sort=sort, integer=True)
+        table = parse_table(bundle.read_text(member), bundle.label(member))
+        table, self.ns = timed(table, "time", sort=sort, integer=True)
         self.values = table.vectors([table.column(c) for c in columns], allow_empty=False)
         self.skipped = table.skipped
 
@@ -93,7 +94,7 @@ def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, g
         member = bundle.find(basename)
         return None if member is None else _Stream(bundle, member, columns, sort)
 
-    gyro = stream("Gyroscope.csv", _XYZ)
+    gyro = _Stream(bundle, gyro_member, _XYZ, sort)
     if len(gyro.ns) == 0:
         raise LogFormatError(bundle.label(gyro_member), "no data rows")
     ns0 = int(gyro.ns[0])

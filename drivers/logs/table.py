@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass
+from typing import NoReturn
 
 import numpy as np
 
@@ -90,11 +91,12 @@ class Table:
             out[:, k] = self.floats(j, allow_empty=allow_empty)
         return out
 
-    def take(self, rows: np.ndarray) -> "Table":
+    def take(self, rows: np.ndarray) -> Table:
         """A table of the given rows (index array or mask), e.g. after sorting."""
-        return Table(self.name, self.header, self.cells[rows], self.lines[rows], self.decimal, self.metadata_lines, self.skipped, True)
+        return Table(self.name, self.header, self.cells[rows], self.lines[rows], self.decimal, self.metadata_lines,
+                     self.skipped, True)
 
-    def _fail(self, j: int, row: int, problem: str):
+    def _fail(self, j: int, row: int, problem: str) -> NoReturn:
         value = str(self.cells[row, j]).strip()
         raise LogFormatError(self.name, f"column '{self.header[j]}': '{value}' {problem}", int(self.lines[row]))
 

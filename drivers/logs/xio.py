@@ -21,10 +21,10 @@ import re
 
 import numpy as np
 
+from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
 from .bundle import Bundle
-from imutrack.errors import LogFormatError
 from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import STANDARD_GRAVITY, Table, parse_table, timed
@@ -91,7 +91,8 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     if member is not None:
         mtable, mus = _timed(bundle, member, sort)
         cols, scale, unit = _columns(mtable, "magnetometer", "xyz")
-        mag = interpolate_linear(t, (mus - us0) / 1e6, mtable.vectors(cols, allow_empty=False) * scale, gap_periods=gap_periods)
+        mag = interpolate_linear(t, (mus - us0) / 1e6, mtable.vectors(cols, allow_empty=False) * scale,
+                                 gap_periods=gap_periods)
         skipped += mtable.skipped
         if unit.lower() == "a.u.":
             notes.append("magnetometer in the x-IMU3's arbitrary units (a.u.), not uT: direction only")
@@ -99,7 +100,8 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     if member is not None:
         qtable, qus = _timed(bundle, member, sort)
         cols, _, _ = _columns(qtable, "quaternion", "wxyz")
-        reference = interpolate_slerp(t, (qus - us0) / 1e6, qtable.vectors(cols, allow_empty=False), gap_periods=gap_periods)
+        reference = interpolate_slerp(t, (qus - us0) / 1e6, qtable.vectors(cols, allow_empty=False),
+                                      gap_periods=gap_periods)
         skipped += qtable.skipped
     meta = {
         "format": "xio",

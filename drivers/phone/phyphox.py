@@ -165,11 +165,12 @@ class PhyphoxSource(Source):
             return  # asked with the old session's times: ask again from the start
         events = []
         for kind, names in self.buffers.items():
-            columns = [buffers.get(n, {}).get("buffer") if isinstance(buffers.get(n), dict) else None for n in names]
-            if not all(isinstance(c, list) for c in columns) or len({len(c) for c in columns}) != 1:
+            columns = [buffers[n].get("buffer") if isinstance(buffers.get(n), dict) else None for n in names]
+            lists = [c for c in columns if isinstance(c, list)]
+            if len(lists) != len(columns) or len({len(c) for c in lists}) != 1:
                 self.malformed += 1
                 continue
-            xs, ys, zs, ts = columns
+            xs, ys, zs, ts = lists
             if not ts:
                 continue
             last = real(ts[-1])

@@ -100,7 +100,8 @@ class SensorLoggerPushSource(PushSource):
         self.max_age = max_age
         self.max_queued = max_queued
         self._stream = SampleStream(max_age)
-        self._queue: deque = deque()
+        # batches waiting for run: (session, device, message id, entries in time order)
+        self._queue: deque[tuple[str, str | None, int | None, list]] = deque()
         self._queued = 0
         self._ready = threading.Condition()
         # counters of accept (under _ready's lock)
@@ -305,9 +306,9 @@ def _parse_entry(entry):
     values = entry.get("values")
     if not isinstance(values, dict):
         return f"{name}: no values object"
-    numbers = tuple(real(values.get(key)) for key in keys)
-    if None in numbers:
+    numbers = [v for v in (real(values.get(key)) for key in keys) if v is not None]
+    if len(numbers) < len(keys):
         return f"{name}: values {', '.join(keys)} are not all numbers"
     if not all(math.isfinite(v) for v in numbers):
         return f"{name}: non-finite value"
-    return (ns, _ORDER[name], name, numbers)
+    return (ns, _ORDER[name], name, tuple(numbers))

@@ -13,7 +13,7 @@ straight to it.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 from imutrack.orientation.sample import Sample
 
@@ -40,17 +40,9 @@ class AutoParser(Parser):
         """The recognised protocol's name, or None while still looking."""
         return None if self.parser is None else self.parser.name
 
-    @property
-    def sensors(self) -> frozenset:
-        return super().sensors if self.parser is None else self.parser.sensors
-
-    @property
-    def has_device_time(self) -> bool:
-        return self.parser is not None and self.parser.has_device_time
-
     def feed(self, data: bytes, t_host: float) -> list[Sample]:
         if self.parser is not None:
-            return self.parser.feed(data, t_host)
+            return self._follow(self.parser.feed(data, t_host))
         if data:
             self._held.append((bytes(data), t_host))
         look = b"".join(chunk for chunk, _ in self._held)
@@ -61,9 +53,17 @@ class AutoParser(Parser):
                 self.parser = parser = make()
                 parser.bytes_skipped += self.bytes_skipped
                 held, self._held = self._held, []
-                return [s for chunk, t in held for s in parser.feed(chunk, t)]
+                return self._follow([s for chunk, t in held for s in parser.feed(chunk, t)])
         self._trim()
         return []
+
+    def _follow(self, samples: list[Sample]) -> list[Sample]:
+        """Take on the detected parser's ``sensors`` and ``has_device_time`` (a parser may add
+        "mag" when the device first sends it); returns ``samples``."""
+        parser = self.parser
+        if parser is not None:
+            self.sensors, self.has_device_time = parser.sensors, parser.has_device_time
+        return samples
 
     def _trim(self) -> None:
         excess = sum(len(chunk) for chunk, _ in self._held) - self.LOOKAHEAD

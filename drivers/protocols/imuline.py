@@ -36,6 +36,7 @@ A C snippet that prints it::
 from __future__ import annotations
 
 from math import hypot
+
 from imutrack.orientation.sample import Sample, Vec3
 
 from ..timestamps import CounterUnwrapper

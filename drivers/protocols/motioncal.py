@@ -12,6 +12,7 @@ checksum and no device time: samples carry the host arrival time.
 from __future__ import annotations
 
 from math import hypot
+
 from imutrack.orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3

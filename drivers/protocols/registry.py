@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from functools import partial
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 from . import imuline, motioncal, text, vectornav, witmotion, ximu3, xsens
 from .auto import AutoParser
@@ -39,8 +40,8 @@ PROTOCOLS: dict[str, Protocol] = {
         Protocol("text", text.TextParser, text.encode, text.OPTIONS, "generic separated-number lines"),
     )
 }
-PROTOCOLS["auto"] = Protocol("auto", AutoParser, None, tuple(sorted({o for p in PROTOCOLS.values() for o in p.options})),
-                             "detect the protocol from the first bytes")
+_AUTO_OPTIONS = tuple(sorted({o for p in PROTOCOLS.values() for o in p.options}))
+PROTOCOLS["auto"] = Protocol("auto", AutoParser, None, _AUTO_OPTIONS, "detect the protocol from the first bytes")
 
 
 def make_parser(name: str, **options) -> Parser:
@@ -59,7 +60,7 @@ def make_parser(name: str, **options) -> Parser:
         raise ValueError(f"protocol {name!r} takes no option {', '.join(map(repr, unknown))} (accepts: {accepted})")
     if name != "auto":
         return protocol.parser(**options)
-    candidates = {}
+    candidates: dict[str, Callable[[], Parser]] = {}
     for p in PROTOCOLS.values():
         if p.name == "auto" or (p.name == "text" and "columns" not in options):
             continue

@@ -21,6 +21,7 @@ carry the host arrival time.
 from __future__ import annotations
 
 from math import hypot
+
 from imutrack.orientation.quaternion import to_euler_zyx
 from imutrack.orientation.sample import Sample, Vec3
 

@@ -17,6 +17,7 @@ device time (t = timestamp / 1e6 s). No checksum.
 from __future__ import annotations
 
 from math import hypot
+
 from imutrack.orientation.sample import Sample, Vec3
 
 from .base import VALUE_LIMIT, LineParser, new_vec3, parse_mag_scale

@@ -31,8 +31,8 @@ stamped with the host arrival time.
 
 from __future__ import annotations
 
-from math import hypot
 import struct
+from math import hypot
 from operator import itemgetter
 
 from imutrack.orientation.sample import Sample, Vec3
@@ -77,7 +77,10 @@ class _Layout:
     def __init__(self, buf: bytes, j: int, stop: int) -> None:
         """Compile the layout of buf[j:stop]; raises ValueError when the items do not tile it."""
         codes = [">"]
-        header_at, headers, fields = [], [], {}
+        header_at: list[int] = []
+        headers: list[int] = []
+        vectors: dict[str, tuple[int, int]] = {}  # kind -> (index, format code)
+        ticks_at = counter_at = -1
         count = 0  # values unpacked so far
         start = j
         while j + 3 <= stop:
@@ -95,15 +98,15 @@ class _Layout:
                 code, expected = _VECTOR_CODES[did & 0x3]
                 if size != expected:
                     raise ValueError(f"item {did:#06x} has {size} bytes, expected {expected}")
-                fields[kind] = (count, did & 0x3)
+                vectors[kind] = (count, did & 0x3)
                 codes.append(code)
                 count += len(struct.Struct(">" + code).unpack(bytes(expected)))
             elif did == SAMPLE_TIME_FINE and size == 4:
-                fields["ticks"] = count
+                ticks_at = count
                 codes.append("I")
                 count += 1
             elif did == PACKET_COUNTER and size == 2:
-                fields["counter"] = count
+                counter_at = count
                 codes.append("H")
                 count += 1
             elif size:
@@ -115,15 +118,15 @@ class _Layout:
         self.unpack_from = struct.Struct("".join(codes)).unpack_from
         self.pick_headers = itemgetter(*header_at) if header_at else (lambda v: ())
         self.headers = tuple(headers)
-        self.gyr, self.acc, self.mag = fields.get("gyr"), fields.get("acc"), fields.get("mag")
-        self.ticks_at, self.counter_at = fields.get("ticks", -1), fields.get("counter", -1)
+        self.gyr, self.acc, self.mag = vectors.get("gyr"), vectors.get("acc"), vectors.get("mag")
+        self.ticks_at, self.counter_at = ticks_at, counter_at
 
 
 def _complete_message_in(buf: bytes, start: int) -> bool:
     """Whether a complete message with a valid checksum begins in buf[start:]."""
     n = len(buf)
     i = buf.find(b"\xfa\xff", start)
-    while 0 <= i and i + 4 <= n:
+    while i >= 0 and i + 4 <= n:
         length, head = buf[i + 3], 4
         if length == 0xFF and i + 6 <= n:
             length, head = (buf[i + 4] << 8) | buf[i + 5], 6
@@ -201,7 +204,7 @@ class XsensParser(Parser):
             v = layout.unpack_from(buf, j)
             if layout.pick_headers(v) != layout.headers:
                 v = None
-        if v is None:  # first message, or the device changed its output configuration
+        if layout is None or v is None:  # first message, or the device changed its output configuration
             try:
                 layout = self._layout = _Layout(buf, j, stop)
             except ValueError:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-__all__ = ["MODES", "FRAMES", "mode_flags", "resolved_mode"]
+from typing import Literal, get_args
 
-MODES = ("auto", "gyro", "imu", "marg")
+__all__ = ["MODES", "FRAMES", "Mode", "mode_flags", "resolved_mode"]
+
+#: A requested estimation mode, as a type (for validators and type checkers), and the modes in order.
+Mode = Literal["auto", "gyro", "imu", "marg"]
+MODES: tuple[str, ...] = get_args(Mode)
 
 FRAMES = {
     "gyro": "relative: gyro integration only, from the start orientation (q0, identity by "

@@ -143,7 +143,7 @@ class FusionParams:
                 raise ConfigError(f"FusionParams.{name} must be > 0, got {getattr(self, name)!r}")
 
     @classmethod
-    def from_dict(cls, values: dict) -> "FusionParams":
+    def from_dict(cls, values: dict) -> FusionParams:
         """The parameters given by ``values`` (name -> value; missing names keep their defaults).
 
         The inverse of ``to_dict``. Numbers may be int or float, flags must be bool. Raises

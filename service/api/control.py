@@ -34,7 +34,9 @@ def reset(tracker: TrackerDep) -> Response:
 )
 def tare(
     tracker: TrackerDep,
-    kind: Literal["heading", "full"] = Query("heading", description="heading: zero the yaw; full: make the current orientation the reference"),
+    kind: Literal["heading", "full"] = Query(
+        "heading", description="heading: zero the yaw; full: make the current orientation the reference"
+    ),
 ) -> Response:
     """Re-reference the output; the estimator keeps running in its own frame."""
     tracker.command(lambda estimator: estimator.tare(kind))

@@ -19,18 +19,19 @@ and unexpected exceptions (500, the cause only in the server log) are handled he
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Coroutine, Mapping
 from http import HTTPStatus
 from typing import Any
 
-from fastapi import FastAPI, Request
+from fastapi import Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from imutrack.errors import ImutrackError, MissingDependencyError, SourceError, UsageError
 
-__all__ = ["ApiError", "ErrorModel", "error_response", "error_responses", "install_error_handlers"]
+__all__ = ["EXCEPTION_HANDLERS", "ApiError", "ErrorModel", "error_response", "error_responses"]
 
 
 class ErrorModel(BaseModel):
@@ -51,7 +52,8 @@ class ApiError(ImutrackError):
         self.detail = detail
 
 
-def error_response(status: int, error: str, message: str, detail: Any = None, headers: dict | None = None) -> JSONResponse:
+def error_response(status: int, error: str, message: str, detail: Any = None,
+                   headers: Mapping[str, str] | None = None) -> JSONResponse:
     """The error body (see the module docstring) with ``status``; ``message`` is folded onto one line."""
     body = ErrorModel(error=error, message=" ".join(str(message).split()), detail=detail)
     return JSONResponse(body.model_dump(), status_code=status, headers=headers)
@@ -77,20 +79,20 @@ def _snake(name: str) -> str:
     return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).replace(" ", "_").replace("-", "_").lower()
 
 
-async def _imutrack_error(_request: Request, exc: Exception) -> JSONResponse:
+async def _imutrack_error(_request: Request, exc: ImutrackError) -> JSONResponse:
     if isinstance(exc, ApiError):
         return error_response(exc.status, exc.error, str(exc), exc.detail)
     status = next(code for kind, code in _STATUS_OF if isinstance(exc, kind))
     return error_response(status, _snake(type(exc).__name__), str(exc))
 
 
-async def _validation_error(_request: Request, exc: Exception) -> JSONResponse:
+async def _validation_error(_request: Request, exc: RequestValidationError) -> JSONResponse:
     errors = [{"loc": list(e["loc"]), "msg": e["msg"], "type": e["type"]} for e in exc.errors()]
     message = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errors)
     return error_response(422, "invalid_request", message, errors)
 
 
-async def _http_error(request: Request, exc: Exception) -> JSONResponse:
+async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     phrase = HTTPStatus(exc.status_code).phrase
     if isinstance(exc.detail, str) and exc.detail != phrase:
         message = exc.detail
@@ -107,9 +109,11 @@ async def _internal_error(_request: Request, _exc: Exception) -> JSONResponse:
     return error_response(500, "internal_error", "internal error: the cause is in the server's log")
 
 
-def install_error_handlers(app: FastAPI) -> None:
-    """Make every error ``app`` answers one of the error body (see the module docstring)."""
-    app.add_exception_handler(ImutrackError, _imutrack_error)
-    app.add_exception_handler(RequestValidationError, _validation_error)
-    app.add_exception_handler(StarletteHTTPException, _http_error)
-    app.add_exception_handler(Exception, _internal_error)
+#: The app's exception handlers (``FastAPI(exception_handlers=...)``): every error it answers has
+#: the error body (see the module docstring).
+EXCEPTION_HANDLERS: dict[int | type[Exception], Callable[[Request, Any], Coroutine[Any, Any, Response]]] = {
+    ImutrackError: _imutrack_error,
+    RequestValidationError: _validation_error,
+    StarletteHTTPException: _http_error,
+    Exception: _internal_error,
+}

@@ -12,7 +12,7 @@ __all__ = ["router"]
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=HealthModel)
+@router.get("/health", response_model=HealthModel, response_model_exclude_unset=True)
 async def health(tracker: TrackerDep) -> dict:
     """Is the source live; what it says of itself; samples received, integrated and dropped by reason."""
     return tracker.health()

@@ -14,7 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..state import EULER_CONVENTION
 
-__all__ = ["DiagnosticsModel", "EulerModel", "HealthModel", "OrientationModel", "PushResultModel", "QuaternionModel"]
+__all__ = ["DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
+           "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
 
 
 class _Closed(BaseModel):
@@ -38,11 +39,14 @@ class EulerModel(_Closed):
 
 
 class DiagnosticsModel(_Closed):
-    gyro_bias_rad_s: list[float] = Field(min_length=3, max_length=3, description="estimated gyro bias (x, y, z), rad/s, sensor frame")
-    gyro_bias_sigma_rad_s: list[float] = Field(min_length=3, max_length=3, description="its standard deviation per axis, rad/s")
+    gyro_bias_rad_s: list[float] = Field(min_length=3, max_length=3,
+                                         description="estimated gyro bias (x, y, z), rad/s, sensor frame")
+    gyro_bias_sigma_rad_s: list[float] = Field(min_length=3, max_length=3,
+                                               description="its standard deviation per axis, rad/s")
     rest: bool = Field(description="the device is at rest")
     mag_disturbed: bool = Field(description="a magnetic disturbance is being rejected")
-    acc_rejected: bool = Field(description="the last accelerometer reading was rejected (only with the acc_max_dev gate on; off by default)")
+    acc_rejected: bool = Field(description="the last accelerometer reading was rejected "
+                               "(only with the acc_max_dev gate on; off by default)")
 
 
 class OrientationModel(_Closed):
@@ -50,7 +54,8 @@ class OrientationModel(_Closed):
     quaternion: QuaternionModel
     euler_deg: EulerModel
     frame: str = Field(description="what the quaternion maps into: ENU (x east, y north, z up) in marg mode; "
-                       "'ENU tilt, heading from start' (imu), 'start' (gyro), 'tare' or '..., heading tared' after a tare")
+                       "'ENU tilt, heading from start' (imu), 'start' (gyro), "
+                       "'tare' or '..., heading tared' after a tare")
     mode: str = Field(description="estimator mode: gyro, imu or marg")
     absolute: str = Field(description="what the mode makes absolute")
     source: str = Field(description="source kind")
@@ -59,14 +64,40 @@ class OrientationModel(_Closed):
     diagnostics: DiagnosticsModel
 
 
+class FaultCountsModel(_Closed):
+    """Timestamp faults by kind, the one vocabulary of orientation.timebase."""
+
+    invalid: int = Field(description="times that are not finite")
+    repeat: int = Field(description="times equal to the one before")
+    backward: int = Field(description="times a little earlier than the one before")
+    gap: int = Field(description="steps ahead longer than expected: samples lost, or a pause")
+    jump: int = Field(description="the clock itself moved: a step back (or, for a source, ahead) beyond a bound")
+
+
+class SourceTimeModel(FaultCountsModel):
+    """A source's own timestamp checks (each source applies its policy: rebase, drop, count)."""
+
+    period_s: float | None = Field(description="typical sample period, s (null: not known yet)")
+
+
 class SourceHealthModel(BaseModel):
-    """The source's identity and its own status (every source reports ``live``; the rest is its own)."""
+    """The source's identity and its own status (drivers.source: one set of names for every source;
+    the fields below where the source has them, and its own besides)."""
 
     model_config = ConfigDict(extra="allow")
 
     kind: str = Field(description="source kind, e.g. sim, serial, replay, sensorlogger")
     name: str = Field(description="the source's identity, e.g. the URL it was opened from")
     live: bool = Field(description="the source says it is delivering")
+    samples: int = Field(description="samples the source handed on")
+    drops: int | None = Field(None, description="of those, samples refused by a full buffer and lost")
+    rate_hz: float | None = Field(None, description="measured sample rate, Hz (0 when not live)")
+    connected: bool | None = Field(None, description="the link to the device is up")
+    connect_attempts: int | None = Field(None, description="tries to connect, the first included")
+    reconnect_attempts: int | None = Field(None, description="tries to connect after the first")
+    reconnects: int | None = Field(None, description="successful reconnects after a lost link")
+    last_error: str | None = Field(None, description="the last failure of the link or of the input")
+    time: SourceTimeModel | None = Field(None, description="timestamp faults the source found, by kind")
 
 
 class DroppedModel(_Closed):
@@ -81,15 +112,10 @@ class SamplesModel(_Closed):
     dropped_total: int = Field(description="sum of dropped")
 
 
-class TimeFaultsModel(_Closed):
-    """Timestamp faults by kind (orientation.timebase): the first three drop the sample, the
-    last two use it with dt = 0, not integrated over."""
-
-    invalid: int = Field(description="times that are not finite (dropped)")
-    repeat: int = Field(description="times equal to the one before (dropped)")
-    backward: int = Field(description="times a little earlier than the one before (dropped)")
-    gap: int = Field(description="steps longer than the estimator's max_dt (not integrated over)")
-    jump: int = Field(description="large backward steps, a clock reset: the time base moved to the new clock")
+class TimeFaultsModel(FaultCountsModel):
+    """The tracker's step clock: invalid, repeat and backward drop the sample; gap (longer than the
+    estimator's max_dt) and jump (back by more than a clock reset's bound: the time base moves to
+    the new clock) use it with dt = 0, not integrated over."""
 
 
 class HealthModel(_Closed):

@@ -24,11 +24,10 @@ import sys
 
 import numpy as np
 
+from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import MODES, FusionParams, fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
-
-from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
 
 from ..params_file import load_params
 from .common import Progress
@@ -41,19 +40,24 @@ _CHUNK = 50_000
 
 def add_parser(commands) -> None:
     est = commands.add_parser("estimate", help="estimate the orientation of a whole log, offline")
-    est.add_argument("log", help="log file or export folder (imutrack CSV, BROAD, EuRoC, Sensor Logger, phyphox, x-io, raw capture)")
+    est.add_argument("log", help="log file or export folder "
+                     "(imutrack CSV, BROAD, EuRoC, Sensor Logger, phyphox, x-io, raw capture)")
     est.add_argument("--output", "-o", metavar="OUT", help="CSV to write (t_s, qw, qx, qy, qz, ...)")
     est.add_argument("--format", default=None, help="force the log format instead of recognising it")
     est.add_argument("--protocol", default=None, help="raw serial capture: the protocol its bytes are in")
-    est.add_argument("--rate", type=float, default=None, help="raw capture of a protocol without device time: its rate, Hz")
-    est.add_argument("--mode", default="auto", choices=MODES, help="estimator mode (default: auto, from the sensors in the log)")
-    est.add_argument("--params", metavar="FILE", help="estimator parameters: a JSON or TOML file of FusionParams names and values")
+    est.add_argument("--rate", type=float, default=None,
+                     help="raw capture of a protocol without device time: its rate, Hz")
+    est.add_argument("--mode", default="auto", choices=MODES,
+                     help="estimator mode (default: auto, from the sensors in the log)")
+    est.add_argument("--params", metavar="FILE",
+                     help="estimator parameters: a JSON or TOML file of FusionParams names and values")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
     est.add_argument("--flags", action="store_true", help="add rest, mag_disturbed, acc_rejected (0/1)")
     est.add_argument("--compare", action="store_true", help="print the error against the log's reference orientation")
-    est.add_argument("--plot", metavar="PNG", help="with --compare: save a plot of estimate and reference (needs matplotlib)")
+    est.add_argument("--plot", metavar="PNG",
+                     help="with --compare: save a plot of estimate and reference (needs matplotlib)")
     est.set_defaults(run=run)
 
 
@@ -169,7 +173,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and not args.compare:
         raise UsageError("--plot goes with --compare")
     params = None if args.params is None else load_params(args.params)
-    options = {k: v for k, v in (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate)) if v is not None}
+    given = (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate))
+    options = {k: v for k, v in given if v is not None}
     recording = open_log(args.log, **options)
     if len(recording) == 0:
         raise LogFormatError(args.log, "no samples")

@@ -17,6 +17,7 @@ import sys
 import threading
 
 from imutrack.drivers import open_source
+from imutrack.drivers.serial_source import SerialSource
 from imutrack.errors import ImutrackError, UsageError
 
 from .common import stop_on_signals
@@ -27,10 +28,13 @@ __all__ = ["add_parser"]
 def add_parser(commands) -> None:
     record = commands.add_parser("record", help="record a source to an imutrack CSV log")
     record.add_argument("--source", default="sim", help="source URL (default: sim)")
-    record.add_argument("--output", "-o", required=True, metavar="LOG", help="log file to write (appended to if it exists)")
-    record.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until stopped)")
+    record.add_argument("--output", "-o", required=True, metavar="LOG",
+                        help="log file to write (appended to if it exists)")
+    record.add_argument("--duration", type=float, default=None,
+                        help="stop after this many seconds (default: until stopped)")
     record.add_argument("--raw", metavar="CAPTURE", help="serial sources: also write the raw bytes to this file")
-    record.add_argument("--flush-interval", type=float, default=0.5, help="seconds between flushes to disk (default 0.5)")
+    record.add_argument("--flush-interval", type=float, default=0.5,
+                        help="seconds between flushes to disk (default 0.5)")
     record.set_defaults(run=run)
 
 
@@ -38,7 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from imutrack.drivers.logs import CsvLogWriter
 
     source = open_source(args.source)
-    if args.raw and not hasattr(source, "raw_sink"):
+    if args.raw and not isinstance(source, SerialSource):
         raise UsageError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
     metadata = {
         "device": source.name,
@@ -53,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
         raise ImutrackError(f"{args.output}: {exc}") from None
     with contextlib.ExitStack() as cleanup:
         cleanup.callback(writer.close)
-        if args.raw:
+        if args.raw and isinstance(source, SerialSource):  # --raw with another source was refused above
             try:
                 raw = cleanup.enter_context(open(args.raw, "ab"))
             except OSError as exc:

@@ -38,7 +38,8 @@ def add_parser(commands) -> None:
             flag(name),
             dest=name,
             metavar="FILE" if name == "params" else name.rsplit("_", 1)[-1].upper(),
-            help=f"{what} (default: {'none' if default is None else default}; env {ENV_PREFIX}{name.upper()})".replace("%", "%%"),
+            help=f"{what} (default: {'none' if default is None else default}; "
+            f"env {ENV_PREFIX}{name.upper()})".replace("%", "%%"),
         )
     serve.set_defaults(run=run)
 
@@ -60,13 +61,15 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ImutrackError(f"cannot listen on {settings.host}:{settings.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
-    print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /, /orientation, /stream, /health, /docs)", flush=True)
+    print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /, /orientation, /stream, /health, /docs)",
+          flush=True)
     # Live streams never end by themselves: they are given shutdown_grace_s to go when the server stops.
     config = uvicorn.Config(
         create_app(tracker, settings),
         log_level=settings.log_level,
         access_log=False,
-        timeout_graceful_shutdown=settings.shutdown_grace_s,
+        # uvicorn annotates this int, but hands it to asyncio.timeout, which takes seconds as a float
+        timeout_graceful_shutdown=settings.shutdown_grace_s,  # type: ignore[arg-type]
     )
     # uvicorn shuts down gracefully on SIGINT/SIGTERM and then re-raises the signal
     # to the handlers that were there before; make those a no-op so that a requested

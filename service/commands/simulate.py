@@ -11,11 +11,10 @@ import argparse
 import sys
 import threading
 
+from imutrack.errors import UsageError
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
-
-from imutrack.errors import UsageError
 
 from .common import stop_on_signals
 
@@ -29,13 +28,16 @@ def add_parser(commands) -> None:
     sim.add_argument("--seed", type=int, default=0, help="random seed of the motion and the noise")
     sim.add_argument("--ideal", action="store_true", help="noise-free, bias-free sensors")
     sim.add_argument("--speed", type=float, default=1.0, help="pty/stdout: times real time (default 1)")
-    sim.add_argument("--duration", type=float, default=None, help="seconds of simulated time (default: until stopped; 60 for --output)")
+    sim.add_argument("--duration", type=float, default=None,
+                     help="seconds of simulated time (default: until stopped; 60 for --output)")
     target = sim.add_mutually_exclusive_group()
     target.add_argument("--pty", action="store_true", help="create a pseudo-terminal and stream the device onto it")
     target.add_argument("--output", "-o", metavar="LOG", help="write an imutrack CSV log with the ground truth")
-    sim.add_argument("--link", metavar="PATH", help="with --pty: also keep a symlink PATH to the pty (as /dev/serial/by-id does)")
+    sim.add_argument("--link", metavar="PATH",
+                     help="with --pty: also keep a symlink PATH to the pty (as /dev/serial/by-id does)")
     sim.add_argument("--protocol", default="imutrack", help="wire protocol for --pty and stdout (default: imutrack)")
-    sim.add_argument("--option", action="append", default=[], metavar="KEY=VALUE", help="protocol encoder option (repeatable)")
+    sim.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                     help="protocol encoder option (repeatable)")
     sim.set_defaults(run=run)
 
 
@@ -79,13 +81,15 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
     }
     with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True) as writer:
         writer.write_batch(batch, truth.q)
-    print(f"imutrack simulate: wrote {len(batch)} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}", file=sys.stderr)
+    print(f"imutrack simulate: wrote {len(batch)} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}",
+          file=sys.stderr)
     return 0
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=ImuSpec.ideal() if args.ideal else None, speed=args.speed)
+        spec = ImuSpec.ideal() if args.ideal else None
+        source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=spec, speed=args.speed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
     if args.output:
@@ -117,6 +121,7 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, TypeError) as exc:
             raise UsageError(str(exc)) from None
         print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
-        print(f"  serve it with: imutrack serve --source '{_serial_url(device.name, args.protocol, options, args.rate)}'", flush=True)
+        url = _serial_url(device.name, args.protocol, options, args.rate)
+        print(f"  serve it with: imutrack serve --source '{url}'", flush=True)
         simulated.run(stop)
     return 0

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+
 from imutrack.drivers import open_source
 from imutrack.drivers.source import Source
 from imutrack.errors import SourceUrlError
@@ -109,7 +110,7 @@ class SilentSource(Source):
         stop.wait()
 
     def status(self) -> dict:
-        return {"live": True}
+        return {"live": True, "samples": 0}
 
 
 def url_problem(url: str) -> str:

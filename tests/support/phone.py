@@ -16,9 +16,7 @@ import numpy as np
 
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator.imu import SimulatedImu
-from imutrack.simulator.phone import (
-    PhoneSensors,
-)
+from imutrack.simulator.phone import PhoneSensors
 
 from . import TIMEOUT
 

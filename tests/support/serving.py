@@ -1,9 +1,13 @@
-"""Test helpers: a real uvicorn server on 127.0.0.1 in a background thread."""
+"""Test helpers: a real uvicorn server on 127.0.0.1 in a background thread, the installed
+``imutrack serve`` as a process, and HTTP requests to either."""
 
 from __future__ import annotations
 
 import json
+import re
+import signal
 import socket
+import subprocess
 import threading
 import urllib.error
 import urllib.request
@@ -11,7 +15,7 @@ from contextlib import contextmanager
 
 import uvicorn
 
-from . import wait_for
+from . import IMUTRACK, wait_for
 
 
 @contextmanager
@@ -52,3 +56,36 @@ def request_json(url: str, method: str = "GET", body: bytes | None = None) -> tu
             return response.status, json.loads(response.read()), dict(response.headers)
     except urllib.error.HTTPError as error:
         return error.code, json.loads(error.read()), dict(error.headers)
+
+
+def wait_for_json(url: str, accept=lambda document: True, what: str = "a document", **options) -> dict:
+    """Poll GET ``url`` until it answers 200 with a JSON document that ``accept`` takes; that document.
+
+    ``options`` go to ``wait_for`` (``timeout``, ``pump``).
+    """
+
+    def ready():
+        status, document = get_json(url)
+        return document if status == 200 and accept(document) else None
+
+    return wait_for(ready, what, **options)
+
+
+@contextmanager
+def imutrack_serve(*args, env: dict | None = None):
+    """Run the installed ``imutrack serve ARGS`` (give ``--port 0``) and yield its base URL, read
+    from the line it prints. The server is stopped with SIGINT at the end, which must end it with
+    status 0 (after a failure in the block it is killed). ``env``: its whole environment."""
+    with subprocess.Popen([IMUTRACK, "serve", *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True, env=env) as process:
+        try:
+            line = process.stdout.readline()
+            match = re.search(r"http://127\.0\.0\.1:\d+", line)
+            ended = process.poll() is not None
+            assert match, f"imutrack serve printed {line!r}; stderr: {process.stderr.read() if ended else ''}"
+            yield match.group(0)
+        except BaseException:
+            process.kill()
+            raise
+        process.send_signal(signal.SIGINT)
+        assert process.wait(20) == 0, process.stderr.read()
