@@ -143,8 +143,8 @@ def _compare(recording, q: np.ndarray, result, args) -> None:
 
 def _plot(path: str, recording, q, errors, valid) -> None:
     matplotlib = require("matplotlib", "plot", "--plot")
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    matplotlib.use("Agg")  # no display: before pyplot is imported
+    plt = require("matplotlib.pyplot", "plot", "--plot")
     t = recording.batch.t - recording.batch.t[0]
     est = np.degrees(quat.to_euler_zyx(q))
     ref = np.degrees(quat.to_euler_zyx(np.where(np.isfinite(recording.reference), recording.reference, 1.0)))
