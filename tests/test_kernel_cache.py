@@ -32,11 +32,13 @@ EDITED_LINE = "    hx = 0.25 * dt * gx\n"
 
 
 def copy_package(folder: Path) -> Path:
-    """Copy the installed imutrack (its __init__.py and orientation/) to folder/imutrack; returns folder."""
+    """Copy the installed imutrack (its __init__.py, errors.py, the leaf orientation imports, and
+    orientation/) to folder/imutrack; returns folder."""
     source = Path(imutrack.__file__).parent
     target = folder / "imutrack"
     target.mkdir(parents=True)
-    shutil.copy2(source / "__init__.py", target / "__init__.py")
+    for leaf in ("__init__.py", "errors.py"):
+        shutil.copy2(source / leaf, target / leaf)
     shutil.copytree(source / "orientation", target / "orientation",
                     ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
     return folder
