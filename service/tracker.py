@@ -2,8 +2,9 @@
 
 Two threads: the source's reader (``Source.run``) puts samples into a SampleBuffer;
 the estimator thread drains it, turns timestamps into steps with a StepClock
-(repeats and backward jumps are dropped, gaps longer than the estimator's
-``max_dt`` are not integrated; each is counted), steps the estimator, and publishes
+(invalid, repeated and backward times are dropped; gaps longer than the estimator's
+``max_dt`` and clock jumps are not integrated; each is counted by its kind of
+orientation.timebase.FAULTS), steps the estimator, and publishes
 one OrientationState per drained batch. HTTP handlers only read the latest
 published state and the counters published with it.
 
@@ -20,19 +21,31 @@ import time
 from typing import Protocol
 
 from imutrack.drivers.source import Source
+from imutrack.orientation.fusion import Diagnostics
 from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
+from .settings import DEFAULTS
 from .state import OrientationState
 
 __all__ = ["Estimator", "Tracker"]
 
 
+class EstimatorParams(Protocol):
+    """What the tracker reads of an estimator's parameters."""
+
+    @property
+    def max_dt(self) -> float:
+        """s: longer sample intervals are not integrated."""
+        ...
+
+
 class Estimator(Protocol):
     """What the tracker needs of an estimator: orientation.fusion.FusionFilter's interface."""
 
-    params: object  # with max_dt (s): longer sample intervals are not integrated
+    @property
+    def params(self) -> EstimatorParams: ...
 
     def step(self, sample: Sample, dt: float) -> None: ...
 
@@ -48,7 +61,7 @@ class Estimator(Protocol):
     @property
     def reference_frame(self) -> str: ...
 
-    def diagnostics(self) -> dict: ...
+    def diagnostics(self) -> Diagnostics: ...
 
     def reset(self) -> None: ...
 
@@ -60,13 +73,14 @@ class Estimator(Protocol):
 class Tracker:
     """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
 
-    #: A source that has delivered nothing for this long (s) is reported as not live.
-    STALE_AFTER_S = 1.0
-
-    def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = 8192) -> None:
+    def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
+                 stale_after_s: float = DEFAULTS.stale_after_s) -> None:
+        """buffer_capacity: samples queued for the estimator; stale_after_s: a source that has
+        delivered nothing for this long (s) is reported as not live (service.settings)."""
         self.source = source
         self.estimator = estimator
         self.buffer = SampleBuffer(buffer_capacity)
+        self.stale_after_s = stale_after_s
         rate = source.nominal_rate_hz
         nominal_period = 1.0 / rate if rate is not None and math.isfinite(rate) and rate > 0.0 else None
         self.clock = StepClock(nominal_period, max_gap_s=estimator.params.max_dt)
@@ -75,7 +89,7 @@ class Tracker:
         self.source_error: str | None = None
         self.estimator_error: str | None = None
         self.estimator_restarts = 0
-        self._estimator_counts: dict = estimator.diagnostics()["counts"]
+        self._estimator_counts: dict[str, int] = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
         self._stop_reading = threading.Event()
@@ -183,13 +197,12 @@ class Tracker:
         """Liveness and every counter, JSON-serialisable."""
         source_status = self.source.status()
         age = None if self._last_sample_monotonic is None else time.monotonic() - self._last_sample_monotonic
-        live = bool(source_status.get("live")) and age is not None and age < self.STALE_AFTER_S
-        clock = self.clock.counters()
+        live = bool(source_status.get("live")) and age is not None and age < self.stale_after_s
+        time_faults = self.clock.stats()
         dropped = {
             "buffer_overflow": self.buffer.overflowed,
-            "repeated_time": clock["repeated"],
-            "backward_time": clock["backwards"],
-            "bad_time": clock["bad_time"],
+            # samples whose time is invalid, repeated or backward
+            "time_fault": time_faults["invalid"] + time_faults["repeat"] + time_faults["backward"],
         }
         return {
             "status": "ok" if live else "degraded",
@@ -205,7 +218,7 @@ class Tracker:
                 "dropped": dropped,
                 "dropped_total": sum(dropped.values()),
             },
-            # Used with dt = 0, not integrated over the jump:
-            "time_faults": {"gaps": clock["gaps"], "clock_resets": clock["clock_resets"]},
+            # By kind: invalid, repeat, backward (dropped); gap, jump (used with dt = 0, not integrated over)
+            "time_faults": time_faults,
             "last_sample_age_s": age,
         }

@@ -3,8 +3,11 @@
 ``profiles`` gives deterministic motions (orientation and position as formulas in
 time); ``imu`` reads them through a noisy, seeded gyro/accelerometer/magnetometer, with
 optional disturbances (an attached magnet, a field anomaly along the path, tapping,
-vibration).
+vibration). Importing the package registers the ``sim`` source scheme (``source.open_url``)
+with ``imutrack.drivers.open_source``.
 """
+
+from imutrack.drivers import register_scheme
 
 from .imu import SENSORS, AttachedMagnet, FieldAnomaly, ImuSpec, SimulatedImu, Tapping, Truth, Vibration
 from .profiles import PROFILES, Bursts, Coning, ConstantRate, Profile, Sinusoid, SmoothRandom, Static, make_profile
@@ -28,3 +31,5 @@ __all__ = [
     "Vibration",
     "make_profile",
 ]
+
+register_scheme("sim", "imutrack.simulator.source:open_url")

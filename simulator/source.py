@@ -4,22 +4,24 @@
 the sink when its timestamp comes due on the host's monotonic clock, so a service
 fed by it behaves as with a real device. The ground truth stays available through
 ``profile.orientation(t)`` for any sample time t (s, the simulator's clock, which
-starts at 0).
+starts at 0). ``open_url`` opens a ``sim`` URL (the simulator registers the scheme with
+``imutrack.drivers.register_scheme``).
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from imutrack.drivers.source import Sink, Source
+from imutrack.drivers.url import Number, Option, SourceUrl
 from imutrack.orientation.sample import Sample
 
 from .imu import ImuSpec, SimulatedImu
-from .profiles import Profile, make_profile
+from .profiles import PROFILES, Profile, make_profile
 
-__all__ = ["SimSource"]
+__all__ = ["SimSource", "URL_OPTIONS", "open_url"]
 
 
 class SimSource(Source):
@@ -33,7 +35,7 @@ class SimSource(Source):
 
     def __init__(
         self,
-        profile: "str | Profile" = "random",
+        profile: str | Profile = "random",
         rate_hz: float = 200.0,
         seed: int = 0,
         spec: ImuSpec | None = None,
@@ -51,9 +53,10 @@ class SimSource(Source):
         self.rate_hz = float(rate_hz)
         self.speed = float(speed)
         self._sensors = frozenset(sensors)
-        self.imu = SimulatedImu(self.profile, rate_hz=rate_hz, spec=spec or ImuSpec(), seed=seed, jitter_s=jitter_s, sensors=self._sensors)
-        self.delivered = 0
-        self.refused = 0
+        self.imu = SimulatedImu(self.profile, rate_hz=rate_hz, spec=spec or ImuSpec(), seed=seed, jitter_s=jitter_s,
+                                sensors=self._sensors)
+        self.samples = 0  # handed to the sink
+        self.drops = 0  # of those, refused by the sink (lost)
         self._live = False
 
     @property
@@ -87,21 +90,37 @@ class SimSource(Source):
                     while (wait := due - time.monotonic()) > 0.0:
                         if stop.wait(min(wait, 0.1)):
                             return
-                    if deliver(sample, q_true):
-                        self.delivered += 1
-                    else:
-                        self.refused += 1
+                    self.samples += 1
+                    if not deliver(sample, q_true):
+                        self.drops += 1
         finally:
             self._live = False
 
     def status(self) -> dict:
         return {
             "live": self._live,
+            "samples": self.samples,
+            "drops": self.drops,
             "profile": self.profile_name,
             "seed": self.seed,
-            "rate_hz": self.rate_hz,
+            "nominal_rate_hz": self.rate_hz,
             "speed": self.speed,
             "sensors": sorted(self._sensors),
-            "delivered": self.delivered,
-            "refused": self.refused,
         }
+
+
+#: The options of ``sim`` URLs (see ``open_url``).
+URL_OPTIONS = (
+    Option("rate", Number(above=0.0), keyword="rate_hz"),
+    Option("seed", Number(at_least=0, integer=True)),
+    Option("speed", Number(above=0.0)),
+)
+
+
+def open_url(url: SourceUrl) -> SimSource:
+    """``sim`` or ``sim:PROFILE?rate=200&seed=0&speed=1``: a profile of PROFILES (default random),
+    the sample rate (Hz), the seed of motion and noise, and the speed (times real time)."""
+    profile = url.target or "random"
+    if profile not in PROFILES:
+        raise url.error(f"unknown motion profile {profile!r}; known: {', '.join(PROFILES)}")
+    return SimSource(profile, **url.options(URL_OPTIONS))

@@ -7,34 +7,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from imutrack.drivers.logs import open_log
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import fuse
 from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.profiles import make_profile
-from support import IMUTRACK
-from support.serving import get_json, wait_for
+from support import IMUTRACK, read_estimate
+from support import run_imutrack as imutrack
+from support.serving import get_json, imutrack_serve, wait_for, wait_for_json
 
 REPO = Path(__file__).resolve().parents[1]
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
 
 
-def imutrack(*args, timeout=120):
-    """Run ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
-    result = subprocess.run([IMUTRACK, *map(str, args)], cwd=REPO, capture_output=True, text=True, timeout=timeout)
-    return result.returncode, result.stdout, result.stderr
-
-
 def start(*args):
-    return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-def read_estimate(path):
-    """The estimate CSV as a user reads it with numpy: '#' lines, then the named columns."""
-    with open(path) as f:
-        comments = sum(1 for line in f if line.startswith("#"))
-    data = np.genfromtxt(path, delimiter=",", skip_header=comments, names=True)
-    return data, np.stack([data[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
+    return subprocess.Popen([IMUTRACK, *map(str, args)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
 
 
 def test_simulate_log_then_estimate_and_compare(tmp_path):
@@ -49,13 +38,15 @@ def test_simulate_log_then_estimate_and_compare(tmp_path):
 
     out = tmp_path / "est.csv"
     png = tmp_path / "compare.png"
-    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare", "--plot", png)
+    status, stdout, err = imutrack("estimate", log, "-o", out, "--euler", "--bias", "--flags", "--compare",
+                                   "--plot", png)
     assert status == 0, err
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     data, q = read_estimate(out)
     expected = fuse(recording.batch)
     assert np.array_equal(q, expected.q)  # 17 significant digits: exact
-    assert np.allclose(np.stack([data["yaw_deg"], data["pitch_deg"], data["roll_deg"]], axis=1), np.degrees(quat.to_euler_zyx(q)), atol=1e-12)
+    euler = np.stack([data["yaw_deg"], data["pitch_deg"], data["roll_deg"]], axis=1)
+    assert np.allclose(euler, np.degrees(quat.to_euler_zyx(q)), atol=1e-12)
     assert np.array_equal(data["bias_z_rad_s"], expected.bias[:, 2])
     assert set(np.unique(data["rest"])) <= {0.0, 1.0}
     match = re.search(r"RMSE total ([\d.]+) deg, heading ([\d.]+) deg, inclination ([\d.]+) deg", stdout)
@@ -143,16 +134,10 @@ def estimates_and_replays(tmp_path, path, options=(), query=""):
     assert status == 0, err
     _, q = read_estimate(out)
     assert len(q) > 0 and np.allclose(np.linalg.norm(q, axis=1), 1.0)
-    process = start("serve", "--source", f"replay:{path}?loop=true{query}", "--port", 0)
-    try:
-        url = re.search(r"http://127\.0\.0\.1:\d+", process.stdout.readline()).group(0)
-        body = wait_for(lambda: (lambda r: r[1] if r[0] == 200 else None)(get_json(url + "/orientation")), what="an estimate")
-        assert body["source"] == "replay"
+    with imutrack_serve("--source", f"replay:{path}?loop=true{query}", "--port", 0) as url:
+        body = wait_for_json(url + "/orientation", what="an estimate")
         _, health = get_json(url + "/health")
-        assert health["source"]["kind"] == "replay"
-    finally:
-        process.send_signal(signal.SIGINT)
-        assert process.wait(20) == 0
+    assert body["source"] == "replay" and health["source"]["kind"] == "replay"
     return q
 
 

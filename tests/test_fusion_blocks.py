@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -166,6 +166,8 @@ def test_bias_prediction_grows_and_caps_the_variances():
 
 @settings(max_examples=100, deadline=None)
 @given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
+@example(0.0, 5.960464477539063e-08, -1.0)  # almost -e_z: 1 + n_z cancels
+@example(0.0, 0.0, -1.0)
 def test_align_applies_the_shortest_rotation_onto_the_vertical(nx, ny, nz):
     n = np.array([nx, ny, nz])
     if np.linalg.norm(n) < 1e-3:

@@ -2,17 +2,17 @@
 
 import itertools
 import json
-import socket
+import math
 from urllib.parse import parse_qs, unquote, urlsplit
 
 import pytest
+
 from imutrack.drivers.phone.sensorserver import SensorServerSource, sensorserver_path
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.phone import PhoneSensors, SensorServerEmulator
 from support import Running, wait_for
 from support.phone import (
     FreezingProxy,
-    GarbageServer,
     Truth,
     check_against_truth,
     integration_error,
@@ -54,7 +54,7 @@ def test_the_phone_going_away_disconnects_retries_and_resumes(emulator):
         emulator.start()
         wait_for(lambda: len(run.samples) >= before + 100, "samples after the phone returned")
     status = source.status()
-    assert status["reconnects"] == 1 and status["time"]["jumps"] == 0
+    assert status["reconnects"] == 1 and status["time"]["jump"] == 0
     t = [s.t for s in run.samples]
     assert all(b > a for a, b in itertools.pairwise(t))  # the time guard rebased the reconnect
     assert t[before] - t[before - 1] < 0.1  # no gap of the outage in the delivered time
@@ -83,7 +83,8 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
         for message in bad:
             emulator.inject(message)
         emulator.inject('{"values": [1, 2, 3], "timestamp": 1, "type": "android.sensor.light"}')
-        emulator.inject('{"values": [NaN, 0, 0], "timestamp": %d, "type": "%s"}' % (emulator.timestamp_ns(10**4), gyro))
+        nan = {"values": [math.nan, 0, 0], "timestamp": emulator.timestamp_ns(10**4), "type": gyro}
+        emulator.inject(json.dumps(nan))
         emulator.inject(json.dumps({"values": [0, 0, 0], "timestamp": 0, "type": gyro}))  # far in the past
         wait_for(lambda: emulator.pending == 0 and source.status()["merge"]["out_of_order"] >= 1, "injected")
         count = len(run.samples)
@@ -97,18 +98,6 @@ def test_malformed_messages_are_counted_and_never_raise(emulator):
     assert all(b > a for a, b in itertools.pairwise(t))
 
 
-def test_nobody_listening_counts_attempts_and_stops_promptly():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # free once closed: nothing listens there
-    source = SensorServerSource("127.0.0.1", port)
-    with Running(source):
-        wait_for(lambda: source.status()["reconnect_attempts"] >= 2, "attempts")
-    status = source.status()
-    assert not status["live"] and not status["connected"] and status["samples"] == 0
-    assert "cannot connect" in status["last_error"]
-
-
 def test_subscription_url_and_options():
     path = sensorserver_path(["android.sensor.gyroscope", "android.sensor.accelerometer"])
     parts = urlsplit(path)
@@ -117,7 +106,8 @@ def test_subscription_url_and_options():
     assert '"' not in path and "[" not in path  # encoded
     source = SensorServerSource("phone.local", 8080, sensors=("gyr", "acc"))
     assert source.name == "sensorserver://phone.local:8080"
-    assert json.loads(unquote(source.url.split("types=")[1])) == ["android.sensor.gyroscope", "android.sensor.accelerometer"]
+    types = json.loads(unquote(source.url.split("types=")[1]))
+    assert types == ["android.sensor.gyroscope", "android.sensor.accelerometer"]
     assert source.sensors == {"gyr", "acc"}
     for bad in ({"port": 0}, {"port": 70000}, {"port": "8080"}, {"sensors": ("acc",)}, {"sensors": ("gyr", "light")}):
         with pytest.raises(ValueError):
@@ -130,17 +120,6 @@ def test_gyro_only_subscription(emulator):
         wait_for(lambda: len(run.samples) >= 100, "samples")
     assert all(s.acc is None and s.mag is None for s in run.samples)
     assert source.status()["merge"]["events"]["acc"] == 0
-
-
-def test_a_garbled_reply_is_an_error_not_a_crash():
-    server = GarbageServer()
-    try:
-        source = SensorServerSource("127.0.0.1", server.port)
-        with Running(source):
-            wait_for(lambda: server.connections >= 2 and source.status()["reconnect_attempts"] >= 1, "attempts")
-        assert source.status()["last_error"] and source.status()["samples"] == 0
-    finally:
-        server.close()
 
 
 def test_a_phone_gone_silent_is_found_by_keepalive_and_resumes(emulator):

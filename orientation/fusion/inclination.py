@@ -102,8 +102,10 @@ def align(s, nx, ny, nz):
     nx /= norm
     ny /= norm
     nz /= norm
-    ew2 = 0.5 * (1.0 + nz)
-    if ew2 > 1e-12:
+    # e_w^2 = (1 + n_z) / 2; below the horizon 1 + n_z = |n_xy|^2 / (1 - n_z), without the
+    # cancellation that would lose e_w (and the axis) for n near -e_z.
+    ew2 = 0.5 * (1.0 + nz) if nz >= 0.0 else 0.5 * (nx * nx + ny * ny) / (1.0 - nz)
+    if ew2 > 1e-300:
         ew = math.sqrt(ew2)
         ex = 0.5 * ny / ew
         ey = -0.5 * nx / ew

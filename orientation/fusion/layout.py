@@ -18,7 +18,7 @@ FusionState.
 from __future__ import annotations
 
 from collections import namedtuple
-from typing import Any
+from typing import Protocol, cast
 
 __all__ = ["Layout", "STATE", "COEF", "RECORD", "GIVEN", "S", "C", "R", "G", "COUNTERS", "DIAG", "SYM3", "lowpass"]
 
@@ -33,6 +33,14 @@ def lowpass(channels) -> tuple[str, ...]:
     """Components of 2nd-order low-pass filters in direct form I (lowpass.py): per channel
     the last two inputs and outputs, ``<ch>_x1, <ch>_x2, <ch>_y1, <ch>_y2``."""
     return tuple(f"{ch}_{tap}" for ch in channels for tap in ("x1", "x2", "y1", "y2"))
+
+
+class Offsets(Protocol):
+    """The type of ``Layout.offsets``: every attribute is an int. The fields are made from the
+    declarations at import, so a type checker cannot list them; a misspelt one is an
+    AttributeError where it is used (for the kernel, when it compiles)."""
+
+    def __getattr__(self, name: str) -> int: ...
 
 
 class Layout:
@@ -52,10 +60,7 @@ class Layout:
             offsets[name] = len(names)
             names.extend(f"{name}_{suffix}" for suffix in components) if components else names.append(name)
             self.meaning[name] = meaning
-        # Any: the fields are made from the declarations at import, so a type checker cannot
-        # list them (a misspelt one is an AttributeError where it is used; for the kernel,
-        # when it compiles).
-        self.offsets: Any = namedtuple(typename, offsets)(**offsets)
+        self.offsets = cast(Offsets, namedtuple(typename, offsets)(**offsets))
         self.names = tuple(names)
         self.size = len(names)
 

@@ -18,7 +18,9 @@ Schedule: every sample integrates the gyro, adds the accelerometer and magnetome
 (at the sample nearest to it) ``correct`` runs the blocks on the means since the last one.
 Both the streaming filter (Python lists) and the compiled kernel (numpy arrays, numba) call
 ``step``, so they execute the same operations in the same order; ``run`` is the batch loop
-the kernel compiles (one compiled loop).
+the kernel compiles (one compiled loop, the blocks' functions inlined into it). Its on-disk
+cache (``orientation/_kernel_cache.py``) is keyed on every source under orientation/, so an
+edit to any block's module recompiles it.
 
 Bad input never enters the state: a non-finite or implausible gyro skips the integration, a
 missing (NaN) reading skips its sensor, zero, infinite or gravity-free readings and

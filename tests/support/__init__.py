@@ -3,17 +3,41 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
+import pytest
+
+from imutrack.drivers import open_source
 from imutrack.drivers.source import Source
+from imutrack.errors import SourceUrlError
+from imutrack.orientation.fusion import FusionFilter
 from imutrack.orientation.sample import Sample
 
 #: The installed ``imutrack`` console script (beside this interpreter in a virtual environment):
 #: the suite runs the command as a user would, never the checkout's modules.
-IMUTRACK = str(Path(sys.executable).with_name("imutrack")) if Path(sys.executable).with_name("imutrack").exists() else shutil.which("imutrack")
+_BESIDE_PYTHON = Path(sys.executable).with_name("imutrack")
+IMUTRACK = str(_BESIDE_PYTHON) if _BESIDE_PYTHON.exists() else shutil.which("imutrack")
+
+
+def run_imutrack(*args, timeout: float = 120) -> tuple[int, str, str]:
+    """Run the installed ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
+    result = subprocess.run([IMUTRACK, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+    return result.returncode, result.stdout, result.stderr
+
+
+def read_estimate(path):
+    """The CSV ``imutrack estimate`` writes, as a user reads it with numpy: (named columns, q (N, 4))."""
+    import numpy as np
+
+    with open(path) as f:
+        comments = sum(1 for line in f if line.startswith("#"))
+    data = np.genfromtxt(path, delimiter=",", skip_header=comments, names=True)
+    return data, np.stack([data[c] for c in ("qw", "qx", "qy", "qz")], axis=1)
+
 
 #: The BROAD recordings (../shared/broad beside the checkout), where they exist: CI has them, a
 #: fresh machine may not, so tests that read them take the ``broad_trials`` fixture (conftest.py).
@@ -86,4 +110,23 @@ class SilentSource(Source):
         stop.wait()
 
     def status(self) -> dict:
-        return {"live": True}
+        return {"live": True, "samples": 0}
+
+
+def url_problem(url: str) -> str:
+    """What ``open_source(url)`` says is wrong: its SourceUrlError's message, which must start with
+    the quoted URL, without that start."""
+    with pytest.raises(SourceUrlError) as error:
+        open_source(url)
+    message = str(error.value)
+    assert message.startswith(repr(url) + ": "), message
+    return message[len(repr(url)) + 2:]
+
+
+class FailingFilter(FusionFilter):
+    """A fusion filter that fails unexpectedly (ZeroDivisionError "boom") on the sample at t = 0.02 s."""
+
+    def step(self, sample, dt):
+        if sample.t == 0.02:
+            raise ZeroDivisionError("boom")
+        super().step(sample, dt)
