@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import Diagnostics
 
 __all__ = ["EULER_CONVENTION", "OrientationState"]
 
@@ -51,7 +52,7 @@ class OrientationState:
         source: str,
         samples: int,
         rate_hz: float | None,
-        diagnostics: dict,
+        diagnostics: Diagnostics,
     ) -> OrientationState:
         """Build the document of one estimate; ``diagnostics`` as FusionFilter.diagnostics() gives them."""
         w, x, y, z = q

@@ -21,6 +21,7 @@ import time
 from typing import Protocol
 
 from imutrack.drivers.source import Source
+from imutrack.orientation.fusion import Diagnostics
 from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
 
@@ -60,7 +61,7 @@ class Estimator(Protocol):
     @property
     def reference_frame(self) -> str: ...
 
-    def diagnostics(self) -> dict: ...
+    def diagnostics(self) -> Diagnostics: ...
 
     def reset(self) -> None: ...
 
@@ -88,7 +89,7 @@ class Tracker:
         self.source_error: str | None = None
         self.estimator_error: str | None = None
         self.estimator_restarts = 0
-        self._estimator_counts: dict = estimator.diagnostics()["counts"]
+        self._estimator_counts: dict[str, int] = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
         self._stop_reading = threading.Event()

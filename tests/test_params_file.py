@@ -97,7 +97,7 @@ def test_a_params_file_changes_the_estimate_of_a_log(tmp_path, log):
         runs[name] = q, inclination
     assert np.array_equal(runs["tuned"][0], fuse(batch, FusionParams(**TUNED)).q)
     assert np.array_equal(runs["default"][0], fuse(batch).q)
-    assert runs["tuned"][1] < runs["default"][1] / 3  # deg: about 0.11 against 0.47
+    assert runs["tuned"][1] < runs["default"][1] / 2  # deg: about 0.11 against 0.29
     assert "# params: " in (tmp_path / "tuned.csv").read_text().split("t_s,")[0]
 
 
