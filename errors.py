@@ -7,6 +7,7 @@
     │   ├── SourceUrlError       a source URL with an unknown scheme or bad options
     │   └── PortOpenError        a serial port that cannot be opened (busy, missing, no permission)
     ├── LogFormatError           a log whose content cannot be read (names the file and line)
+    ├── CalibrationError         a calibration that cannot be made from the data given (says why)
     └── MissingDependencyError   an optional package is not installed (names the pip extra)
 
 The command line catches ``ImutrackError`` once and prints it as one line (exit status 2);
@@ -29,6 +30,7 @@ __all__ = [
     "SourceUrlError",
     "PortOpenError",
     "LogFormatError",
+    "CalibrationError",
     "MissingDependencyError",
     "require",
 ]
@@ -67,6 +69,16 @@ class LogFormatError(ImutrackError, ValueError):
         self.line = line
         where = self.path if line is None else f"{self.path}:{line}"
         super().__init__(f"{where}: {problem}")
+
+
+class CalibrationError(ImutrackError, ValueError):
+    """Data that cannot give a trustworthy calibration (too little coverage, no ellipsoid, too few
+    poses): the message says what was found and what to do. ``partial``: the fit that was
+    refused, where there is one (a live display shows it while more data comes in)."""
+
+    def __init__(self, problem: str, partial: object = None) -> None:
+        super().__init__(problem)
+        self.partial = partial
 
 
 class MissingDependencyError(ImutrackError, ImportError):

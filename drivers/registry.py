@@ -13,6 +13,10 @@ the first URL of its scheme, so ``import imutrack.drivers`` loads no driver. Han
 their options with ``SourceUrl.options`` (drivers.url: one set of rules for every scheme)
 and raise ``imutrack.errors`` types: SourceUrlError for a bad URL, LogFormatError for a log
 that cannot be read, ... An unknown scheme is a SourceUrlError naming the known ones.
+
+One option belongs to every scheme and is taken here, before the handler sees the URL:
+``calibration=FILE`` (a calibration file, drivers.calibration_file) wraps the source so
+that every sample it delivers is calibrated (drivers.calibrated).
 """
 
 from __future__ import annotations
@@ -59,11 +63,17 @@ def known_schemes() -> list[str]:
 
 def open_source(url: str) -> Source:
     """The Source that ``url`` names; SourceUrlError (or another imutrack error) saying why not."""
-    parsed = SourceUrl.parse(url)
+    parsed, calibration_file = SourceUrl.parse(url).take("calibration")
     handler = _HANDLERS.get(parsed.scheme)
     if handler is None:
         raise parsed.error(f"unknown source kind {parsed.scheme!r}; known: {', '.join(known_schemes())}")
     if isinstance(handler, str):
         module, _, name = handler.partition(":")
         handler = getattr(importlib.import_module(module), name)
-    return handler(parsed)
+    if not calibration_file:
+        return handler(parsed)
+    from .calibrated import calibrated
+    from .calibration_file import read_calibration
+
+    calibration = read_calibration(calibration_file)  # before opening a device: a bad file fails first
+    return calibrated(handler(parsed), calibration)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 from urllib.parse import parse_qsl, unquote, urlsplit
 
@@ -228,6 +228,18 @@ class SourceUrl:
                 raise self.error(f"{key} must be {option.kind.expected}, got {raw!r}") from None
             values[option.keyword or key] = value
         return values
+
+    def take(self, name: str) -> tuple[SourceUrl, str | None]:
+        """(this URL without option ``name``, its value or None): for an option that the
+        registry handles for every scheme (``calibration``). Given twice is an error; given
+        empty is an error too."""
+        values = [value for key, value in self.query if key == name]
+        if len(values) > 1:
+            raise self.error(f"option {name!r} given twice")
+        if values and not values[0]:
+            raise self.error(f"{name} must name a file, got ''")
+        rest = tuple((key, value) for key, value in self.query if key != name)
+        return replace(self, query=rest), (values[0] if values else None)
 
     def require_target(self, problem: str) -> str:
         """The target, which must not be empty (``problem`` says so, with an example)."""

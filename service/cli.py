@@ -4,6 +4,7 @@
     imutrack simulate  [--profile random] [--protocol P --pty | --output LOG.csv]
     imutrack record    --source URL -o LOG.csv [--duration S] [--raw CAPTURE.bin]
     imutrack estimate  LOG -o OUT.csv [--mode auto] [--params FILE] [--offline] [--compare] [--plot PNG]
+    imutrack calibrate (LOG | --source URL) -o FILE.toml    hard and soft iron, gyro bias, accelerometer
 
 Source URLs are opened by imutrack.drivers.open_source (README, "Sources"); the settings of
 serve (each flag also an IMUTRACK_* environment variable) are in service.settings. Errors are
@@ -18,7 +19,7 @@ import sys
 from imutrack import __version__
 from imutrack.errors import ImutrackError
 
-from .commands import estimate, record, serve, simulate
+from .commands import calibrate, estimate, record, serve, simulate
 
 __all__ = ["main"]
 
@@ -27,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="imutrack", description="Real-time orientation tracking for phones and IMUs.")
     parser.add_argument("--version", action="version", version=f"imutrack {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in (serve, simulate, record, estimate):
+    for command in (serve, simulate, record, estimate, calibrate):
         command.add_parser(commands)
     return parser
 

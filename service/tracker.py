@@ -221,4 +221,6 @@ class Tracker:
             # By kind: invalid, repeat, backward (dropped); gap, jump (used with dt = 0, not integrated over)
             "time_faults": time_faults,
             "last_sample_age_s": age,
+            # The calibration the source applies (drivers.calibrated), or None.
+            "calibration": source_status.get("calibration"),
         }

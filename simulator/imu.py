@@ -24,6 +24,12 @@ field q(t_k)* m_E q(t_k) + noise, m_E = B (0, cos dip, -sin dip) in ENU. Optiona
 errors (off by default): a gyro scale-factor error (1 + s_i) per axis, and a magnetometer
 latency d (the reading at t_k is the field at t_k - d, seen with q(t_k - d)).
 
+Calibration distortions (off by default; ``ImuSpec.distortion()`` lists them, and a log
+written by ``imutrack simulate`` records them in its notes, ``read_distortion``): the
+magnetometer reads S m + o (soft iron S, 3 x 3, and hard iron o, uT) instead of m, and the
+accelerometer k * f + o_a (scale k and offset o_a per axis) instead of the specific force f;
+the noise is added after them. The gyro's constant bias is ``gyro_bias``.
+
 Disturbances (``disturbances=``, see ``AttachedMagnet``, ``FieldAnomaly``, ``Tapping``,
 ``Vibration``) add to the readings as functions of time only, so a run stays deterministic
 and streaming; none of them changes the ground truth.
@@ -36,6 +42,7 @@ seed and the sample index, never on how the run is cut into batches.
 from __future__ import annotations
 
 import copy
+import json
 import math
 from dataclasses import dataclass
 
@@ -45,7 +52,7 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.sample import SampleBatch
 
 __all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS", "AttachedMagnet", "FieldAnomaly", "Tapping",
-           "Vibration"]
+           "Vibration", "DISTORTION_NOTE", "distortion_note", "read_distortion"]
 
 SENSORS = frozenset({"gyr", "acc", "mag"})
 
@@ -75,6 +82,11 @@ class ImuSpec:
     gyro_scale_error: relative scale-factor error of each gyro axis (the gyro reads
         (1 + s_i) times the rate), default none.
     mag_delay_s: magnetometer latency, s: its reading at t is the field at t - mag_delay_s.
+    mag_hard_iron_uT: hard-iron offset o (x, y, z), uT, added to the magnetometer.
+    mag_soft_iron: soft-iron matrix S, 9 numbers row by row (default identity): the
+        magnetometer reads S m + o.
+    acc_offset_m_s2: accelerometer offset per axis, m/s^2.
+    acc_scale: accelerometer scale factor per axis (default 1): it reads scale * f + offset.
     """
 
     gyro_noise_density: float = math.radians(0.007)
@@ -87,16 +99,20 @@ class ImuSpec:
     gravity: float = 9.80665
     gyro_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
     mag_delay_s: float = 0.0
+    mag_hard_iron_uT: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    acc_offset_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
-        bias = tuple(float(b) for b in self.gyro_bias)
-        if len(bias) != 3 or not all(math.isfinite(b) for b in bias):
-            raise ValueError(f"gyro_bias must be 3 finite numbers, got {self.gyro_bias!r}")
-        object.__setattr__(self, "gyro_bias", bias)
-        scale = tuple(float(v) for v in self.gyro_scale_error)
-        if len(scale) != 3 or not all(math.isfinite(v) for v in scale):
-            raise ValueError(f"gyro_scale_error must be 3 finite numbers, got {self.gyro_scale_error!r}")
-        object.__setattr__(self, "gyro_scale_error", scale)
+        for name, count in (("gyro_bias", 3), ("gyro_scale_error", 3), ("mag_hard_iron_uT", 3), ("mag_soft_iron", 9),
+                            ("acc_offset_m_s2", 3), ("acc_scale", 3)):
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != count or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{name} must be {count} finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, values)
+        if abs(np.linalg.det(np.reshape(self.mag_soft_iron, (3, 3)))) < 1e-6:
+            raise ValueError(f"mag_soft_iron must be invertible, got {self.mag_soft_iron!r}")
         for name in _NON_NEGATIVE:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -110,6 +126,20 @@ class ImuSpec:
         perfect = dict(gyro_noise_density=0.0, gyro_bias=(0.0, 0.0, 0.0), gyro_bias_walk=0.0,
                        accel_noise_density=0.0, mag_noise=0.0)
         return cls(**{**perfect, **overrides})
+
+    def distortion(self) -> dict:
+        """The calibration distortions and the constant gyro bias, JSON-safe (the truth a
+        calibration should recover): names as the ImuSpec fields, soft iron as 3 rows."""
+        s = self.mag_soft_iron
+        return {
+            "mag_hard_iron_uT": list(self.mag_hard_iron_uT),
+            "mag_soft_iron": [list(s[0:3]), list(s[3:6]), list(s[6:9])],
+            "gyro_bias_rad_s": list(self.gyro_bias),
+            "acc_offset_m_s2": list(self.acc_offset_m_s2),
+            "acc_scale": list(self.acc_scale),
+            "earth_field_uT": self.earth_field_uT,
+            "dip_deg": self.dip_deg,
+        }
 
     @property
     def earth_field(self) -> np.ndarray:
@@ -301,13 +331,16 @@ class SimulatedImu:
         if "acc" in self.sensors:
             specific_force = self.profile.linear_acceleration(t) + np.array([0.0, 0.0, spec.gravity])
             acc_sigma = spec.accel_noise_density * math.sqrt(rate)
-            acc = quat.rotate(to_sensor, specific_force) + acc_sigma * self._rng["acc"].standard_normal((n, 3))
+            felt = quat.rotate(to_sensor, specific_force) * np.asarray(spec.acc_scale)
+            felt += np.asarray(spec.acc_offset_m_s2)
+            acc = felt + acc_sigma * self._rng["acc"].standard_normal((n, 3))
         if "mag" in self.sensors:
             mag_noise = spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
             seen = to_sensor  # the field is read with the orientation of mag_delay_s ago
             if spec.mag_delay_s > 0.0:
                 seen = quat.conjugate(self.profile.orientation(t - spec.mag_delay_s))
-            mag = quat.rotate(seen, spec.earth_field) + mag_noise
+            field = quat.rotate(seen, spec.earth_field) @ np.reshape(spec.mag_soft_iron, (3, 3)).T
+            mag = field + np.asarray(spec.mag_hard_iron_uT) + mag_noise
         for disturbance in self.disturbances:
             disturbance.apply(t, q, gyr, acc, mag)
 
@@ -326,3 +359,23 @@ class SimulatedImu:
         fresh = copy.copy(self)
         fresh.reset()
         return fresh.next_batch(round(duration_s * self.rate_hz))
+
+
+#: How a log's notes carry ``ImuSpec.distortion()``: ``distortion=`` and one line of JSON.
+DISTORTION_NOTE = "distortion="
+
+
+def distortion_note(spec: ImuSpec) -> str:
+    """The note a simulated log carries: ``distortion={...}`` (compact JSON, no spaces)."""
+    return DISTORTION_NOTE + json.dumps(spec.distortion(), separators=(",", ":"))
+
+
+def read_distortion(notes) -> dict | None:
+    """The distortion recorded in a log's notes (a Recording's ``metadata["notes"]``), or None."""
+    for note in notes:
+        start = note.find(DISTORTION_NOTE)
+        if start >= 0:
+            text = note[start + len(DISTORTION_NOTE):]
+            value, _ = json.JSONDecoder().raw_decode(text)
+            return value
+    return None

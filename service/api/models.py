@@ -14,7 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..state import EULER_CONVENTION
 
-__all__ = ["DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
+__all__ = ["CalibrationModel",
+           "DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
            "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
 
 
@@ -118,6 +119,19 @@ class TimeFaultsModel(FaultCountsModel):
     the new clock) use it with dt = 0, not integrated over."""
 
 
+class CalibrationModel(_Closed):
+    """The calibration applied to the source's samples (``?calibration=FILE``)."""
+
+    file: str = Field(description="the calibration file")
+    device: str = Field(description="the device it was made for")
+    date: str = Field(description="when it was made, ISO-8601 UTC")
+    sensors: list[str] = Field(description="the sensors it corrects, of gyr, acc, mag")
+    mag: dict[str, float | list[float] | None] | None = Field(
+        None, description="hard iron offset_uT, field_uT, residual_rms_uT, coverage (0..1)")
+    gyro: dict[str, list[float]] | None = Field(None, description="bias_rad_s")
+    acc: dict[str, list[float]] | None = Field(None, description="offset_m_s2, scale")
+
+
 class HealthModel(_Closed):
     status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
     live: bool = Field(description="the source is live and delivered a sample recently")
@@ -128,6 +142,7 @@ class HealthModel(_Closed):
     samples: SamplesModel
     time_faults: TimeFaultsModel
     last_sample_age_s: float | None = Field(description="s since the last integrated sample (null: none yet)")
+    calibration: CalibrationModel | None = Field(None, description="the calibration in force (null: none)")
 
 
 class PushResultModel(_Closed):

@@ -4,6 +4,7 @@
     imutrack estimate trial.hdf5 -o est.csv --compare [--plot est.png]
     imutrack estimate trial.hdf5 -o est.csv --offline     # acausal: uses future samples too
     imutrack estimate trial.hdf5 --compare --params tuned.toml   # FusionParams from a file
+    imutrack estimate session.csv --calibration wt901.toml -o out.csv   # calibrated first (imutrack calibrate)
 
 The output CSV has '#' metadata lines, then the header ``t_s,qw,qx,qy,qz`` (+ Euler
 angles in degrees, gyro bias in rad/s, flags), one row per input sample; the
@@ -51,6 +52,8 @@ def add_parser(commands) -> None:
                      help="estimator mode (default: auto, from the sensors in the log)")
     est.add_argument("--params", metavar="FILE",
                      help="estimator parameters: a JSON or TOML file of FusionParams names and values")
+    est.add_argument("--calibration", metavar="FILE.toml",
+                     help="a calibration file (imutrack calibrate) applied to the log's samples first")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
@@ -109,6 +112,7 @@ def _write(path: str, recording, q: np.ndarray, result, args) -> None:
         f"# mode: {result.mode}{' (offline)' if args.offline else ''}\n"
         f"# frame: {result.frame}\n"
         + (f"# params: {args.params}\n" if args.params else "")
+        + (f"# calibration: {args.calibration}\n" if args.calibration else "")
         + "# quaternion: (w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees\n"
         + ",".join(columns)
         + "\n"
@@ -178,6 +182,10 @@ def run(args: argparse.Namespace) -> int:
     recording = open_log(args.log, **options)
     if len(recording) == 0:
         raise LogFormatError(args.log, "no samples")
+    if args.calibration:
+        from imutrack.drivers.calibration_file import read_calibration
+
+        recording.batch = read_calibration(args.calibration).apply_batch(recording.batch)
     q, result = estimate_recording(recording, args.mode, args.offline, align_to_reference=args.compare, params=params)
     if args.output:
         _write(args.output, recording, q, result, args)

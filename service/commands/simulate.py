@@ -3,16 +3,19 @@
     imutrack simulate --protocol witmotion --pty      # prints the pty's path, streams at the real rate
     imutrack simulate --protocol imutrack > bytes.txt # the same bytes on stdout
     imutrack simulate --output sim.csv --duration 60  # a log with the ground truth, as fast as possible
+    imutrack simulate -o distorted.csv --mag-hard-iron 25,-12,8 --mag-soft-iron 1.1,0.05,0,0.05,0.92,0,0,0,1.02 \
+        --gyro-bias 0.02,-0.01,0.005                   # a miscalibrated sensor (the truth in the log's notes)
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import threading
 
 from imutrack.errors import UsageError
-from imutrack.simulator.imu import ImuSpec
+from imutrack.simulator.imu import ImuSpec, distortion_note
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
 
@@ -27,6 +30,10 @@ def add_parser(commands) -> None:
     sim.add_argument("--rate", type=float, default=200.0, help="sample rate, Hz (default 200)")
     sim.add_argument("--seed", type=int, default=0, help="random seed of the motion and the noise")
     sim.add_argument("--ideal", action="store_true", help="noise-free, bias-free sensors")
+    distort = sim.add_argument_group("calibration distortions (recorded in an --output log's notes)")
+    for name, count, what in _DISTORTIONS:
+        metavar = "N,N,N" + (",..." if count > 3 else "")
+        distort.add_argument(f"--{name.replace('_', '-')}", metavar=metavar, type=_numbers(count), help=what)
     sim.add_argument("--speed", type=float, default=1.0, help="pty/stdout: times real time (default 1)")
     sim.add_argument("--duration", type=float, default=None,
                      help="seconds of simulated time (default: until stopped; 60 for --output)")
@@ -39,6 +46,39 @@ def add_parser(commands) -> None:
     sim.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                      help="protocol encoder option (repeatable)")
     sim.set_defaults(run=run)
+
+
+#: (flag and ImuSpec field, count, help) of the calibration distortions.
+_DISTORTIONS = (
+    ("mag_hard_iron", 3, "magnetometer hard-iron offset x,y,z, uT (mag_hard_iron_uT)"),
+    ("mag_soft_iron", 9, "magnetometer soft-iron matrix, 9 numbers row by row: it reads S m + o"),
+    ("gyro_bias", 3, "constant gyro bias x,y,z, rad/s (replaces the default one)"),
+    ("acc_offset", 3, "accelerometer offset x,y,z, m/s^2"),
+    ("acc_scale", 3, "accelerometer scale factor x,y,z (it reads scale * f + offset)"),
+)
+_SPEC_FIELD = {"mag_hard_iron": "mag_hard_iron_uT", "acc_offset": "acc_offset_m_s2"}
+
+
+def _numbers(count: int):
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(v) for v in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) != count:
+            raise argparse.ArgumentTypeError(f"expected {count} comma-separated numbers, got {text!r}")
+        return values
+    return parse
+
+
+def _spec(args: argparse.Namespace) -> ImuSpec | None:
+    """The ImuSpec the flags ask for (None: the default one)."""
+    given = {_SPEC_FIELD.get(name, name): getattr(args, name) for name, _, _ in _DISTORTIONS
+             if getattr(args, name) is not None}
+    if not args.ideal and not given:
+        return None
+    base = ImuSpec.ideal() if args.ideal else ImuSpec()
+    return dataclasses.replace(base, **given)
 
 
 def _value(text: str) -> int | float | str:
@@ -77,7 +117,8 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
     metadata = {
         "device": "imutrack simulator",
         "rate_hz": source.rate_hz,
-        "notes": f"profile={source.profile_name} seed={source.seed}; ref_q* = ground truth, sensor-to-ENU",
+        "notes": f"profile={source.profile_name} seed={source.seed}; ref_q* = ground truth, sensor-to-ENU; "
+                 + distortion_note(source.imu.spec),
     }
     with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True) as writer:
         writer.write_batch(batch, truth.q)
@@ -88,7 +129,7 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        spec = ImuSpec.ideal() if args.ideal else None
+        spec = _spec(args)
         source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=spec, speed=args.speed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None

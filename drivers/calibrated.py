@@ -1,0 +1,73 @@
+"""A source whose samples are calibrated on the way out: the one place a calibration is applied live.
+
+``open_source`` (registry.py) wraps any source whose URL has ``calibration=FILE``:
+
+    serial:///dev/ttyUSB0?protocol=witmotion&calibration=wt901.toml
+    replay:session.csv?speed=max&calibration=wt901.toml
+
+The wrapped source runs as before; every Sample it hands on passes through the calibration's
+corrector first (orientation.calibration.model: plain floats, no numpy per sample), so the
+estimator, a recording and the HTTP API all see calibrated readings. ``status()`` is the
+source's own plus ``calibration``: the file, device, date, sensors and fit figures in force
+(/health reports it). A push source stays a push source (its bodies are accepted as before).
+"""
+
+from __future__ import annotations
+
+import threading
+
+from imutrack.orientation.calibration import Calibration
+
+from .source import PushSource, Sink, Source
+
+__all__ = ["CalibratedSource", "CalibratedPushSource", "calibrated"]
+
+
+class CalibratedSource(Source):
+    """``inner``'s samples, corrected by ``calibration``."""
+
+    def __init__(self, inner: Source, calibration: Calibration) -> None:
+        self.inner = inner
+        self.calibration = calibration
+        self.kind = inner.kind
+        self._correct = calibration.corrector()
+        self._summary = calibration.summary()
+
+    @property
+    def name(self) -> str:
+        return self.inner.name
+
+    @property
+    def sensors(self) -> frozenset[str]:
+        return self.inner.sensors
+
+    @property
+    def nominal_rate_hz(self) -> float | None:
+        return self.inner.nominal_rate_hz
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        correct = self._correct
+        self.inner.run(lambda sample: sink(correct(sample)), stop)
+
+    def status(self) -> dict:
+        return {**self.inner.status(), "calibration": self._summary}
+
+
+class CalibratedPushSource(CalibratedSource, PushSource):
+    """A calibrated push source: bodies go to the inner source, samples come out calibrated."""
+
+    def __init__(self, inner: PushSource, calibration: Calibration) -> None:
+        super().__init__(inner, calibration)
+        self.push_path = inner.push_path
+
+    def accept(self, body: bytes) -> dict:
+        inner = self.inner
+        assert isinstance(inner, PushSource)
+        return inner.accept(body)
+
+
+def calibrated(source: Source, calibration: Calibration) -> CalibratedSource:
+    """``source`` with ``calibration`` applied to every sample it delivers."""
+    if isinstance(source, PushSource):
+        return CalibratedPushSource(source, calibration)
+    return CalibratedSource(source, calibration)
