@@ -40,7 +40,7 @@ class SphereBins:
         ok = np.isfinite(norm) & (norm > 0.0)
         z = np.where(ok, d[:, 2] / np.where(ok, norm, 1.0), 0.0)
         band = np.clip(np.floor((z + 1.0) * 0.5 * self.bands), 0, self.bands - 1).astype(np.int64)
-        lon = np.arctan2(d[:, 1], d[:, 0])
+        lon = np.where(ok, np.arctan2(d[:, 1], d[:, 0]), 0.0)
         sector = np.clip(np.floor((lon + math.pi) / (2.0 * math.pi) * self.sectors), 0, self.sectors - 1)
         return np.where(ok, band * self.sectors + sector.astype(np.int64), -1)
 

@@ -10,17 +10,21 @@ local field strength. Two steps:
    to the readings (centred and scaled to unit size first, for conditioning) by minimising
    |D' v|^2 subject to 4J - I^2 = 1 (I = a + b + c, J = ab + bc + ca - f^2 - g^2 - h^2), a
    constraint that only ellipsoids satisfy: with S = D D' split after the six quadratic terms,
-   the quadratic part v1 is the eigenvector of the one positive eigenvalue of
-   C1^-1 (S11 - S12 S22^-1 S21) and the linear part v2 = -S22^-1 S21 v1. (4J - I^2 > 0 holds for
+   the quadratic part v1 is the eigenvector of C1^-1 (S11 - S12 S22^-1 S21) that satisfies the
+   constraint (v1' C1 v1 > 0; its eigenvalue, the cost, is the one positive one, or zero for
+   exact data) and the linear part v2 = -S22^-1 S21 v1. (4J - I^2 > 0 holds for
    every ellipsoid whose shortest semi-axis is more than half its longest: soft iron far
    beyond a ratio of 1.3.) No positive eigenvalue, or a quadric that is not a real
    ellipsoid, is refused.
-2. Geometric (Gauss-Newton with Levenberg damping) on the residual r_i = |P (m_i - o)| - 1
-   over o (3) and the symmetric P (6), started from step 1: the algebraic fit weights points
-   by where they sit on the ellipsoid, this residual is the radial distance on the sphere
-   (isotropic noise of sigma gives a bias of order sigma^2 / B only). Readings whose residual
-   exceeds 5 times the RMS (and 1% of the field) are dropped once and the fit repeated
-   (a spike, a magnet passing by).
+2. Geometric (Gauss-Newton with Levenberg damping, exact Jacobian) over o (3) and the
+   symmetric P (6), started from step 1, on the distance of each reading from the ellipsoid
+   |P (m - o)| = 1 to first order, r_i = (|P d_i| - 1) / |P e_i| (uT; d_i = m_i - o, e_i the
+   direction of P d_i, P e_i the gradient of |P d| with respect to m): the maximum-likelihood
+   fit for isotropic noise on the raw readings, to first order. (The plain radial residual
+   |P d_i| - 1, a distance on the calibrated sphere, weights each reading by |P e_i|, which the
+   minimiser then trades against the offset: biased by 0.5-0.8 uT at 0.4 uT of noise when a
+   third of the sphere is seen.) Readings farther than 5 times the RMS (and 0.1% of the
+   field) are dropped once and the fit repeated (a spike, a magnet passing by).
 
 Then W = B P with B the given field strength, or B = det(P)^(-1/3) (det W = 1) when none is
 given. The reports: residual RMS (uT), field strength, coverage of the sphere by the
@@ -58,11 +62,16 @@ class MagFitLimits:
     min_coverage: fraction of the equal-area direction bins (coverage.DEFAULT_BINS) the
         calibrated readings must visit; below it the ellipsoid's unseen part is a guess.
     max_condition: largest condition number of the scaled Jacobian of the refined fit.
+    max_axis_ratio: largest ratio of the soft-iron matrix's largest to smallest eigenvalue.
+        Mountings distort by tens of percent; a fit far beyond that has found a degenerate
+        surface through too narrow a band of directions (a cone, a circle), on which its own
+        coverage figure would mislead.
     """
 
     min_samples: int = 100
     min_coverage: float = 0.25
     max_condition: float = 1.0e6
+    max_axis_ratio: float = 2.0
 
 
 def sym_sqrt(a: np.ndarray) -> np.ndarray:
@@ -89,11 +98,14 @@ def li_griffiths(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     except np.linalg.LinAlgError:
         raise CalibrationError("the readings do not determine an ellipsoid (singular scatter matrix)") from None
     values, vectors = np.linalg.eig(m)
-    real = np.abs(values.imag) < 1e-9 * np.maximum(1.0, np.abs(values.real))
-    candidates = np.flatnonzero(real & (values.real > 0.0))
+    real = np.abs(values.imag) <= 1e-9 * np.max(np.abs(values))
+    # The solution satisfies the constraint, v1' C1 v1 > 0; its eigenvalue is the fit's cost
+    # (>= 0; zero, to rounding, for points exactly on an ellipsoid).
+    constraint = np.einsum("ik,ij,jk->k", vectors.real, _C1, vectors.real)
+    candidates = np.flatnonzero(real & (constraint > 0.0))
     if candidates.size == 0:
         raise CalibrationError("the readings do not lie on an ellipsoid (no ellipsoid-specific solution)")
-    v1 = vectors[:, candidates[np.argmax(values.real[candidates])]].real
+    v1 = vectors[:, candidates[np.argmin(values.real[candidates])]].real
     v2 = -t @ v1
     a, b, c, f, g, h = v1
     quad = np.array([[a, h, g], [h, b, f], [g, f, c]])
@@ -114,16 +126,36 @@ _IU = np.triu_indices(3)  # the 6 free entries of the symmetric P: xx, xy, xz, y
 
 
 def _jacobian(pts: np.ndarray, offset: np.ndarray, p: np.ndarray):
-    """Residuals r (N,) = |P (m - o)| - 1 and their Jacobian (N, 9) over (o, P[_IU])."""
-    dm = pts - offset
-    u = dm @ p  # P symmetric: rows of (P dm)'
+    """Residuals r (N,) uT and their Jacobian (N, 9) over (o, P[_IU]).
+
+    r = (|P d| - 1) / |P e|, d = m - o, e = P d / |P d|: the distance of m from the ellipsoid
+    |P d| = 1 to first order (|P e| is the gradient of |P d| with respect to m), in uT."""
+    d = pts - offset
+    u = d @ p  # P symmetric: rows of (P d)'
     n = np.linalg.norm(u, axis=1)
     e = u / n[:, None]
+    v = e @ p  # the gradient of |P d| with respect to m
+    h = np.linalg.norm(v, axis=1)
+    g = n - 1.0
+    w = v @ p
+    we = np.sum(w * e, axis=1)
     jac = np.empty((len(pts), 9))
-    jac[:, :3] = -e @ p
+    # offset: dg = -e'P, dh = -(w'P - (w'e) e'P) / (h |u|)
+    ep = v
+    dh = -(w @ p - we[:, None] * ep) / (h * n)[:, None]
+    jac[:, :3] = -ep / h[:, None] - (g / (h * h))[:, None] * dh
     for col, (j, k) in enumerate(zip(*_IU)):
-        jac[:, 3 + col] = e[:, j] * dm[:, k] + (e[:, k] * dm[:, j] if j != k else 0.0)
-    return n - 1.0, jac
+        ed = np.zeros_like(d)  # E d for the symmetric basis matrix E of entry (j, k)
+        ee = np.zeros_like(d)  # E e
+        ed[:, j] = d[:, k]
+        ee[:, j] = e[:, k]
+        if j != k:
+            ed[:, k] = d[:, j]
+            ee[:, k] = e[:, j]
+        dg = np.sum(e * ed, axis=1)
+        dh = (np.sum(v * ee, axis=1) + (np.sum(w * ed, axis=1) - we * dg) / n) / h
+        jac[:, 3 + col] = dg / h - g / (h * h) * dh
+    return g / h, jac
 
 
 def _refine(pts: np.ndarray, offset: np.ndarray, p: np.ndarray, iterations: int = 30):
@@ -169,7 +201,7 @@ def fit_magnetometer(mag: np.ndarray, field_uT: float | None = None, limits: Mag
     p = sym_sqrt(q)
     offset, p, r, jac = _refine(pts, offset, p)
     rms = float(np.sqrt(np.mean(r * r)))
-    keep = np.abs(r) <= max(5.0 * rms, 0.01)
+    keep = np.abs(r) <= max(5.0 * rms, 1e-3 * float(np.median(np.linalg.norm(pts - offset, axis=1))))
     if not keep.all() and keep.sum() >= limits.min_samples:
         pts = pts[keep]
         offset, p, r, jac = _refine(pts, offset, p)
@@ -185,7 +217,7 @@ def fit_magnetometer(mag: np.ndarray, field_uT: float | None = None, limits: Mag
     scaled = jac / np.linalg.norm(jac, axis=0)
     singular = np.linalg.svd(scaled, compute_uv=False)
     condition = float(singular[0] / singular[-1]) if singular[-1] > 0.0 else math.inf
-    rms = float(np.sqrt(np.mean(r * r)))
+    rms = float(np.sqrt(np.mean((np.linalg.norm(calibrated, axis=1) - big_b) ** 2)))
     dof = max(len(pts) - 9, 1)
     try:
         cov = np.linalg.inv(jac.T @ jac) * float(r @ r) / dof
@@ -194,9 +226,15 @@ def fit_magnetometer(mag: np.ndarray, field_uT: float | None = None, limits: Mag
         sigma = np.full(3, math.inf)
     fit = MagCalibration(
         offset_uT=vec3(offset), soft_iron=mat3(0.5 * (w + w.T)), field_uT=big_b,
-        residual_rms_uT=rms * big_b, coverage=coverage, condition=condition,
+        residual_rms_uT=rms, coverage=coverage, condition=condition,
         offset_sigma_uT=vec3(sigma), samples=len(pts),
     )
+    eigen = np.linalg.eigvalsh(w)
+    if eigen[-1] > limits.max_axis_ratio * eigen[0]:
+        raise CalibrationError(
+            f"the fitted ellipsoid's axes differ by a factor {eigen[-1] / eigen[0]:.2g} (at most "
+            f"{limits.max_axis_ratio:g} is plausible): the readings span too narrow a band of directions; "
+            "turn the device through every orientation, each face up and down", fit)
     if coverage < limits.min_coverage:
         raise CalibrationError(
             f"the readings cover {coverage:.0%} of the directions (at least {limits.min_coverage:.0%} needed): "

@@ -192,8 +192,7 @@ def _live(args: argparse.Namespace) -> int:
     source = open_source(args.source)
     if isinstance(source, CalibratedSource):
         raise UsageError(f"{args.source}: the source already applies a calibration; calibrate its raw readings")
-    if "mag" in _sensors(args.sensors) and "mag" not in source.sensors:
-        print(f"imutrack calibrate: {source.name} has no magnetometer", file=sys.stderr)
+    _sensors(args.sensors)  # checked before the session starts
     collector = Collector()
     stop = threading.Event()
     stop_on_signals(stop, args.duration)
