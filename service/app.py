@@ -4,6 +4,7 @@
     GET /orientation   the latest estimate (JSON, see service.state), 503 before the first sample
     GET /stream        the estimate as a live Server-Sent Events stream (?hz=30 caps the rate)
     GET /health        liveness, source status, sample and drop counters
+    GET /calibration   the calibration in force and the magnetometer's coverage of the sphere (points)
     POST /reset        restart the estimator (it re-initialises from the next samples)
     POST /tare         ?kind=heading: the current heading becomes zero;
                        ?kind=full: the current orientation becomes the identity
@@ -23,7 +24,7 @@ from fastapi import FastAPI
 
 from imutrack.drivers.source import PushSource
 
-from .api import control, health, orientation, page, push
+from .api import calibration, control, health, orientation, page, push
 from .api.errors import EXCEPTION_HANDLERS
 from .settings import Settings
 from .tracker import Tracker
@@ -57,7 +58,7 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
     )
     app.state.tracker = tracker
     app.state.settings = Settings.resolve() if settings is None else settings
-    for router in (orientation.router, health.router, control.router, page.router):
+    for router in (orientation.router, health.router, control.router, calibration.router, page.router):
         app.include_router(router)
     if isinstance(tracker.source, PushSource):
         app.include_router(push.router, prefix=f"/push/{tracker.source.push_path}")

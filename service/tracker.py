@@ -26,6 +26,7 @@ from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
+from .coverage import FieldCoverage
 from .settings import DEFAULTS
 from .state import OrientationState
 
@@ -85,6 +86,8 @@ class Tracker:
         nominal_period = 1.0 / rate if rate is not None and math.isfinite(rate) and rate > 0.0 else None
         self.clock = StepClock(nominal_period, max_gap_s=estimator.params.max_dt)
         self.state: OrientationState | None = None
+        #: The magnetometer readings' coverage of the sphere (GET /calibration, the page's point cloud).
+        self.coverage = FieldCoverage()
         self.integrated = 0
         self.source_error: str | None = None
         self.estimator_error: str | None = None
@@ -157,12 +160,14 @@ class Tracker:
     def _process(self, samples: list[Sample]) -> None:
         step = self.clock.step
         estimator = self.estimator
+        add_field = self.coverage.add
         last = None
         for sample in samples:
             dt = step(sample.t)
             if dt is None:
                 continue
             estimator.step(sample, dt)
+            add_field(sample.mag)
             self.integrated += 1
             last = sample
         if last is None:
@@ -170,6 +175,7 @@ class Tracker:
         self._last_sample_monotonic = time.monotonic()
         self._last_sample = last
         self._publish(last)
+        self.coverage.refresh()
 
     def _publish(self, last: Sample) -> None:
         estimator = self.estimator

@@ -181,8 +181,9 @@ def test_live_calibration_on_a_simulated_serial_device(tmp_path):
         line = sim.stdout.readline()
         pty = re.search(r"on (\S+)", line).group(1)
         out = tmp_path / "live.toml"
-        result = subprocess.run([IMUTRACK, "calibrate", "--source", f"serial://{pty}?protocol=imutrack", "-o", out,
-                                 "--coverage", "0.35", "--duration", "100"], capture_output=True, text=True, timeout=150)
+        command = [IMUTRACK, "calibrate", "--source", f"serial://{pty}?protocol=imutrack", "-o", out,
+                   "--coverage", "0.35", "--duration", "100"]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=150)
         assert result.returncode == 0, result.stderr
         assert "coverage and residual reached" in result.stderr
         assert re.search(r"coverage \d+%, residual [\d.]+ uT, field [\d.]+ uT, \d+ samples", result.stderr)

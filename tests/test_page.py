@@ -101,3 +101,41 @@ def test_stream_is_server_sent_events_of_the_orientation_document():
                 raise AssertionError("accepted hz=" + bad)
             except urllib.error.HTTPError as error:
                 assert error.code == 422
+
+
+def test_page_draws_the_magnetometer_coverage_cloud():
+    """GET /calibration serves the readings and the coverage of their fit; the page draws them as a
+    point cloud and shows the figures. The simulated IMU with a hard-iron offset: the points lie on
+    the sphere of the field's strength about the offset, and the fitted centre is near it."""
+    import dataclasses
+
+    spec = dataclasses.replace(ImuSpec(), mag_hard_iron_uT=(30.0, -10.0, 5.0))
+    source = SimSource("bursts", spec=spec, seed=2, speed=8)
+    tracker = Tracker(source, FusionFilter())
+    with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
+        def fitted():
+            with urllib.request.urlopen(url + "/calibration", timeout=10) as response:
+                doc = json.loads(response.read())
+            cov = doc["coverage"]
+            return doc if cov["coverage"] is not None and cov["coverage"] > 0.35 else None
+
+        doc = wait_for(fitted, what="a coverage fit", timeout=60)
+        cov = doc["coverage"]
+        assert doc["calibration"] is None
+        # The served points are the raw readings: on the 50 uT sphere about the true offset.
+        radii = np.linalg.norm(np.array(cov["points_uT"]) - (30.0, -10.0, 5.0), axis=1)
+        assert np.all(np.abs(radii - 50.0) < 3.0) and 0.0 < cov["coverage"] <= 1.0
+        # A quick fit of a third of the sphere (a few turns): its centre is near the offset.
+        assert np.linalg.norm(np.subtract(cov["centre_uT"], (30.0, -10.0, 5.0))) < 8.0
+        wait_for(lambda: page_value(browser, "window.imutrack.calibration.doc !== null"), what="the page's poll")
+        text = page_value(browser, "document.getElementById('cal-text').textContent")
+        assert "% of the sphere" in text or "points" in text
+        blue = page_value(
+            browser,
+            """(() => { const c = document.getElementById('cloud');
+                        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+                        let n = 0; for (let i = 0; i < d.length; i += 4)
+                          if (d[i] === 0x3a && d[i + 1] === 0x7b && d[i + 2] === 0xd5) n++;
+                        return n; })()""",
+        )
+        assert blue > 50
