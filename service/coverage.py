@@ -4,9 +4,10 @@
 calibrated when a calibration is in force; implausible ones skipped, as the estimator skips
 them): it is kept when it lies more than ``spacing_uT`` from the last one kept (a still device
 adds nothing), in a preallocated ring of ``capacity`` points. ``refresh`` (at most once per
-``interval_s``, called by the tracker after an estimator update, never by a request) fits an ellipsoid to the points and renders the document that
-``GET /calibration`` serves: the points, the coverage of the equal-area direction bins, the
-residual and field strength of the fit, or why there is no fit yet.
+``interval_s``, called by the tracker after an estimator update, never by a request) fits an
+ellipsoid to the points and renders the document that ``GET /calibration`` serves: the points,
+the coverage of the equal-area direction bins, the residual and field strength of the fit, or
+why there is no fit yet.
 """
 
 from __future__ import annotations
