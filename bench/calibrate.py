@@ -103,7 +103,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(args.seed)
     results = {name: [] for name, _ in methods}
     times = {name: 0.0 for name, _ in methods}
-    print(f"{'case':>4} {'profile':8} {'|o| uT':>7} {"axes":>5}  " + "  ".join(f"{n[:22]:>22}" for n, _ in methods))
+    print(f"{'case':>4} {'profile':8} {'|o| uT':>7} {'axes':>5}  " + "  ".join(f"{n[:22]:>22}" for n, _ in methods))
     for k in range(args.cases):
         m, hard, soft, profile = case(k, args.cases, rng)
         cells = []
