@@ -204,7 +204,11 @@ def test_live_calibration_stops_on_ctrl_c_with_what_it_has(tmp_path):
     out = tmp_path / "c.toml"
     proc = launch("calibrate", "--source", f"replay:{log}?speed=4", "-o", out, "--coverage", "0.99")
     try:
-        wait_for(lambda: re.search(r"coverage (3\d|[4-9]\d)%", proc.stderr.readline() or ""), "coverage", timeout=60)
+        def enough():  # a status line after 6000 samples (30 s of the log): a third of the sphere seen
+            found = re.search(r"(\d+) samples", proc.stderr.readline() or "")
+            return found and int(found.group(1)) >= 6000
+
+        wait_for(enough, "6000 samples", timeout=90)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
