@@ -130,12 +130,12 @@ def test_page_draws_the_magnetometer_coverage_cloud():
         wait_for(lambda: page_value(browser, "window.imutrack.calibration.doc !== null"), what="the page's poll")
         text = page_value(browser, "document.getElementById('cal-text').textContent")
         assert "% of the sphere" in text or "points" in text
-        blue = page_value(
+        blue = lambda: page_value(  # noqa: E731
             browser,
             """(() => { const c = document.getElementById('cloud');
                         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
                         let n = 0; for (let i = 0; i < d.length; i += 4)
                           if (d[i] === 0x3a && d[i + 1] === 0x7b && d[i + 2] === 0xd5) n++;
                         return n; })()""",
-        )
-        assert blue > 50
+        ) > 50
+        wait_for(blue, what="the point cloud drawn (its next poll has the points)")
