@@ -4,7 +4,10 @@
 ``attempt()`` before each try to connect, then ``up()`` when it worked (True when that is a
 reconnect after a loss) or ``fail(error)`` when it did not; ``fail`` while connected (the
 device went away) counts the link as lost. ``wait(stop)`` sleeps the reconnect backoff:
-exponential from ``backoff_min`` to ``backoff_max`` seconds, reset by ``up()``.
+exponential from ``backoff_min`` to ``backoff_max`` seconds, reset by ``up()``. The first
+failure before any connection is logged once, as a warning of the ``imutrack.drivers`` logger
+naming the source (a device that is not there yet, or a typo in its URL); later ones are
+only counted.
 
 ``SampleFlow``: the samples handed to the sink. ``deliver(sample, sink)`` counts each
 (a refusal by the sink is a drop) and the sensors seen; ``tick(now)`` marks activity at host
@@ -20,6 +23,7 @@ status reader sees each counter whole (ints and floats are replaced, never half-
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 
@@ -28,6 +32,8 @@ from imutrack.orientation.sample import Sample
 from .source import Sink
 
 __all__ = ["Backoff", "Link", "SampleFlow", "live_status"]
+
+_log = logging.getLogger("imutrack.drivers")
 
 
 class Backoff:
@@ -49,7 +55,9 @@ class Backoff:
 class Link:
     """Connection state and counters of a live source; see the module docstring."""
 
-    def __init__(self, backoff_min: float = 0.1, backoff_max: float = 2.0) -> None:
+    def __init__(self, backoff_min: float = 0.1, backoff_max: float = 2.0, name: str = "source") -> None:
+        """``name``: the source's, for the one warning."""
+        self.name = name
         self.connected = False
         self.connect_attempts = 0
         self.reconnect_attempts = 0
@@ -75,6 +83,9 @@ class Link:
 
     def fail(self, error: str) -> None:
         """A try failed, or the connection broke (when connected: the link is lost)."""
+        if self.last_error is None and not self.connected and not self._lost:
+            _log.warning("%s: %s; retrying until it connects (every %g s at most)", self.name, error,
+                         self._backoff.high)
         self.last_error = error
         if self.connected:
             self._lost = True

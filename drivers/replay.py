@@ -64,6 +64,7 @@ class ReplaySource(Source):
     """
 
     kind = "replay"
+    waits_for_room = True
     RETRY_S = 0.001  # s between offers of a refused sample
 
     def __init__(

@@ -108,7 +108,7 @@ class SerialSource(Source):
         self._clock = HostClock(rate_hz)
         self._guard = TimeGuard(nominal_period=None if rate_hz is None else 1.0 / rate_hz)
         self._port: serial.Serial | None = None
-        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX, name=self.name)
         self.flow = SampleFlow(self.LIVE_WINDOW)
         self._last_bytes_at: float | None = None
         #: Called with every chunk of bytes as read, before parsing (``imutrack record --raw``).

@@ -47,6 +47,11 @@ class Source(ABC):
     #: Short kind name reported to clients, e.g. "sim", "serial", "replay".
     kind: str = "source"
 
+    #: True for a source that loses nothing by waiting (a file; a pushed batch, already
+    #: acknowledged): the service's sink then waits for room in its buffer instead of refusing.
+    #: A device's samples keep coming, so a full buffer refuses them (counted drops).
+    waits_for_room: bool = False
+
     @property
     @abstractmethod
     def name(self) -> str:
@@ -79,15 +84,19 @@ class PushSource(Source):
     """
 
     push_path: str
+    #: The JSON Schema of the body the device sends (the OpenAPI document gives it for the endpoint).
+    body_schema: dict
+    waits_for_room = True
 
     @abstractmethod
     def accept(self, body: bytes) -> dict:
         """Validate and queue one pushed body; thread-safe, never raises for bad input.
 
-        Returns {"ok": bool, "error": None | "bad_body" | "queue_full", "reason": str | None,
+        Returns {"ok": bool, "error": None | "bad_body" | "too_large" | "queue_full", "reason": str | None,
         "accepted": n, "rejected": n, "ignored": n}: ``bad_body`` when the body is not what
-        the device sends (an HTTP endpoint answers 400), ``queue_full`` when it was refused
-        because ``run`` is not keeping up (503); ``reason`` the one-line why (or the first bad
+        the device sends (an HTTP endpoint answers 400), ``too_large`` when it holds more than
+        the source ever queues (413), ``queue_full`` when it was refused because ``run`` is not
+        keeping up (503; a batch is queued whole or not at all); ``reason`` the one-line why (or the first bad
         entry of a good body); the counts of entries queued, skipped as bad, and of sensors
         not used.
         """

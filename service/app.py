@@ -10,9 +10,11 @@
     DELETE /tare       remove the tare offset
     POST /push/NAME    a push source's endpoint (Sensor Logger: /push/sensorlogger, source
                        sensorlogger:), only while such a source runs
-    GET /docs          the OpenAPI page
+    GET /docs          the OpenAPI page (Swagger UI), GET /redoc the same in ReDoc: both from assets
+                       the app serves itself (the fastapi-offline package), nothing from a CDN
 
 Every error has one body, {"error": code, "message": line, "detail": extra} (service.api.errors).
+Every request passes service.guard first (Host, token, origin; CORS only for --cors origins).
 """
 
 from __future__ import annotations
@@ -20,11 +22,16 @@ from __future__ import annotations
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi_offline import FastAPIOffline
 
 from imutrack.drivers.source import PushSource
+from imutrack.errors import ConfigError
 
 from .api import control, health, orientation, page, push
-from .api.errors import EXCEPTION_HANDLERS
+from .api.errors import EXCEPTION_HANDLERS, error_responses
+from .api.streams import Streams
+from .guard import Guard
 from .settings import Settings
 from .tracker import Tracker
 
@@ -41,13 +48,25 @@ async def _lifespan(app: FastAPI):
         tracker.stop()
 
 
+#: Responses the guard may give any route, and those it gives state-changing routes besides.
+_GUARDED = error_responses({
+    400: "the Host header names no name of this service (error bad_host)",
+    401: "the service has a token and the request did not carry it (error unauthorized)",
+})
+_STATE_CHANGING = error_responses({403: "sent by a page of another origin (error cross_origin)"})
+
+
 def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
     """An app that starts ``tracker`` on startup and stops it on shutdown.
 
-    ``settings``: the service's bounds (push body size, stream keepalive); default: the
-    ``IMUTRACK_*`` environment over the defaults.
+    ``settings``: where it listens, its token and its bounds; default: the ``IMUTRACK_*``
+    environment over the defaults. A host beyond loopback without a token is a ConfigError:
+    the service is never open to a network silently (``imutrack serve`` generates a token).
     """
-    app = FastAPI(
+    settings = Settings.resolve() if settings is None else settings
+    if not settings.loopback_only and settings.token is None:
+        raise ConfigError(f"--host {settings.host} reaches beyond this machine: give --token (or IMUTRACK_TOKEN)")
+    app = FastAPIOffline(
         title="imutrack",
         summary="Real-time orientation of a phone or IMU",
         description="Orientation as a unit quaternion (w, x, y, z), sensor-to-earth, earth frame ENU. "
@@ -56,9 +75,16 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
         exception_handlers=EXCEPTION_HANDLERS,
     )
     app.state.tracker = tracker
-    app.state.settings = Settings.resolve() if settings is None else settings
-    for router in (orientation.router, health.router, control.router, page.router):
-        app.include_router(router)
+    app.state.settings = settings
+    app.state.streams = Streams(settings.max_streams)
+    for router in (orientation.router, health.router, page.router):
+        app.include_router(router, responses=_GUARDED)
+    app.include_router(control.router, responses={**_GUARDED, **_STATE_CHANGING})
     if isinstance(tracker.source, PushSource):
-        app.include_router(push.router, prefix=f"/push/{tracker.source.push_path}")
+        app.include_router(push.router_for(tracker.source), prefix=f"/push/{tracker.source.push_path}",
+                           responses={**_GUARDED, **_STATE_CHANGING})
+    if settings.cors:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors), allow_methods=["GET", "POST", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(Guard, settings=settings)  # added last: the outermost
     return app

@@ -13,16 +13,17 @@ the whole set and turns a bad value into one line that names the flag and the va
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import Field, ValidationError
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import Field, ValidationError, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from imutrack.errors import ConfigError
 from imutrack.orientation.fusion.modes import Mode
 
-__all__ = ["DEFAULTS", "ENV_PREFIX", "Settings"]
+__all__ = ["DEFAULTS", "ENV_PREFIX", "Settings", "is_loopback"]
 
 ENV_PREFIX = "IMUTRACK_"
 
@@ -51,6 +52,48 @@ class Settings(BaseSettings):
     shutdown_grace_s: float = Field(2.0, ge=0.0,
                                     description="s that open streams are given to end when the server stops")
 
+    # -- exposure: who may reach the service (service.guard) -------------------------------
+    token: str | None = Field(None, repr=False, min_length=1,
+                              description="the token every request must carry (Authorization: Bearer T, ?token=T or "
+                              "the page's cookie); none on a loopback bind: open to this machine only; none "
+                              "beyond loopback: one is generated and printed")
+    allow_host: Annotated[tuple[str, ...], NoDecode] = Field(
+        (), description="host names (and IP addresses) accepted in the Host header besides loopback and --host, "
+        "comma-separated (others: 400, the DNS-rebinding defence)")
+    cors: Annotated[tuple[str, ...], NoDecode] = Field(
+        (), description="origins (scheme://host[:port]) a page of which may call the API, comma-separated "
+        "(none: CORS off, and other origins may change nothing)")
+    # -- bounds of the HTTP server (service.server) ------------------------------------------
+    max_header_bytes: int = Field(64 * 1024, ge=1024, description="bytes, the largest request head (431 above)")
+    header_timeout_s: float = Field(10.0, gt=0.0,
+                                    description="s a client has to send a whole request head (408 after)")
+    body_timeout_s: float = Field(10.0, gt=0.0,
+                                  description="s a request body may stall between two reads (408 after)")
+    keepalive_timeout_s: float = Field(5.0, gt=0.0, description="s an idle connection is kept open between requests")
+    max_connections: int = Field(256, ge=1, description="open connections at most; more are answered 503 and closed")
+    max_streams: int = Field(128, ge=1, description="open /stream connections at most (503 beyond)")
+
+    @field_validator("allow_host", "cors", mode="before")
+    @classmethod
+    def _comma_separated(cls, value):
+        """"a,b" or ["a,b", "c"] (repeated flags) -> ("a", "b", "c"), lower case, stripped."""
+        items = [value] if isinstance(value, str) else list(value)
+        return tuple(part.strip().lower() for item in items for part in str(item).split(",") if part.strip())
+
+    @field_validator("cors")
+    @classmethod
+    def _origins(cls, origins: tuple[str, ...]) -> tuple[str, ...]:
+        for origin in origins:
+            scheme, sep, rest = origin.partition("://")
+            if scheme not in ("http", "https") or not sep or not rest or "/" in rest:
+                raise ValueError(f"an origin is scheme://host[:port], e.g. http://192.168.1.5:8080; got {origin!r}")
+        return origins
+
+    @property
+    def loopback_only(self) -> bool:
+        """The service listens on a loopback address only (reachable from this machine alone)."""
+        return is_loopback(self.host)
+
     @classmethod
     def resolve(cls, **flags) -> Settings:
         """Flags (None: not given) over ``IMUTRACK_*`` over defaults; ConfigError in one line if invalid."""
@@ -63,6 +106,16 @@ class Settings(BaseSettings):
                 problems.append(f"{flag(name)} ({ENV_PREFIX}{name.upper()}): {error['msg']}, "
                                 f"got {error.get('input')!r}")
             raise ConfigError("; ".join(problems)) from None
+
+
+def is_loopback(host: str) -> bool:
+    """``host`` (an address or the name localhost) is a loopback address: 127.0.0.0/8, ::1."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 def flag(name: str) -> str:

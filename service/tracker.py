@@ -118,8 +118,15 @@ class Tracker:
             thread.join(timeout)
 
     def _read(self) -> None:
+        sink = self.buffer.put
+        if self.source.waits_for_room:  # back-pressure instead of refusals
+            stop, put_waiting = self._stop_reading, self.buffer.put_waiting
+
+            def sink(sample: Sample) -> bool:
+                return put_waiting(sample, stop)
+
         try:
-            self.source.run(self.buffer.put, self._stop_reading)
+            self.source.run(sink, self._stop_reading)
         except Exception as exc:  # a broken source must not take the service down
             self.source_error = f"{type(exc).__name__}: {exc}"
         finally:
@@ -191,6 +198,16 @@ class Tracker:
         )
 
     # -- reporting -----------------------------------------------------------------
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Hz, the most estimates a second the tracker publishes: the source's nominal sample rate,
+        else the measured one; None while neither is known."""
+        rate = self.source.nominal_rate_hz
+        if rate is not None and math.isfinite(rate) and rate > 0.0:
+            return rate
+        period = self.clock.period
+        return 1.0 / period if period and math.isfinite(period) and period > 0.0 else None
 
     def health(self) -> dict:
         """Liveness and every counter, JSON-serialisable."""

@@ -21,7 +21,10 @@ from imutrack.orientation.sample import Sample
 from .imu import ImuSpec, SimulatedImu
 from .profiles import PROFILES, Profile, make_profile
 
-__all__ = ["SimSource", "URL_OPTIONS", "open_url"]
+__all__ = ["MAX_RATE_HZ", "SimSource", "URL_OPTIONS", "open_url"]
+
+#: Hz, the highest sample rate simulated (a real IMU's; more only burns the host).
+MAX_RATE_HZ = 10_000.0
 
 
 class SimSource(Source):
@@ -43,8 +46,8 @@ class SimSource(Source):
         jitter_s: float = 0.0,
         speed: float = 1.0,
     ) -> None:
-        if not rate_hz > 0.0:
-            raise ValueError("rate_hz must be > 0")
+        if not 0.0 < rate_hz <= MAX_RATE_HZ:
+            raise ValueError(f"the sample rate must be > 0 and at most {MAX_RATE_HZ:g} Hz, got {rate_hz:g}")
         if not speed > 0.0:
             raise ValueError("speed must be > 0")
         self.profile = make_profile(profile, seed=seed) if isinstance(profile, str) else profile
@@ -111,7 +114,7 @@ class SimSource(Source):
 
 #: The options of ``sim`` URLs (see ``open_url``).
 URL_OPTIONS = (
-    Option("rate", Number(above=0.0), keyword="rate_hz"),
+    Option("rate", Number(above=0.0, at_most=MAX_RATE_HZ), keyword="rate_hz"),
     Option("seed", Number(at_least=0, integer=True)),
     Option("speed", Number(above=0.0)),
 )

@@ -278,8 +278,15 @@ def test_options():
     for bad in ({"platform": "windows"}, {"max_queued": 0}, {"max_queued": 1.5}):
         with pytest.raises(ValueError):
             SensorLoggerPushSource(**bad)
+    # A batch larger than the queue ever holds is refused whole as too_large (413), even on an empty
+    # queue; one that fits is queued; one that would overfill the queue is queue_full (503).
     lone = SensorLoggerPushSource(max_queued=2)
-    assert lone.accept({"payload": [{"name": "gyroscope", "time": k, "values": xyz(0, 0, 0)} for k in range(5)]})["ok"]
+    entries = [{"name": "gyroscope", "time": k, "values": xyz(0, 0, 0)} for k in range(3)]
+    refused = lone.accept({"payload": entries})
+    assert (refused["ok"], refused["error"], refused["accepted"]) == (False, "too_large", 0)
+    assert "at most 2" in refused["reason"] and lone.status()["queued"] == 0
+    assert lone.accept({"payload": entries[:2]})["ok"]
+    assert lone.accept({"payload": entries[2:]})["error"] == "queue_full"
     source = SensorLoggerPushSource(platform="ios", standardised=True)
     assert source.name == "sensorlogger:?platform=ios&standardised=true"
     assert source.sensors == {"gyr", "acc", "mag"} and not source.status()["live"]

@@ -119,9 +119,12 @@ class CsvLogWriter:
     device, protocol, rate_hz, frame, start_time (ISO-8601 UTC; default now), time_base, notes;
     other keys are a ValueError. ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
     An existing file is appended to if its header matches (else ValueError); a partial
-    last line in it is truncated first. A sample with a non-finite time or gyro value is not
-    written (it would make the log unreadable) and is counted in ``rows_rejected``; an
-    acc/mag/reference vector with a non-finite component is written as missing (empty fields).
+    last line in it is truncated first. A file this writer created (``created``) is removed
+    again when its header cannot be written (a full disk): no empty file is left behind.
+    ``rows_kept`` counts the rows known to be on disk (written and fsynced). A sample with a
+    non-finite time or gyro value is not written (it would make the log unreadable) and is
+    counted in ``rows_rejected``; an acc/mag/reference vector with a non-finite component is
+    written as missing (empty fields).
     """
 
     def __init__(
@@ -155,8 +158,16 @@ class CsvLogWriter:
         self._close_requested = False
         self.rows_written = 0
         self.rows_rejected = 0
+        self.rows_kept = 0
+        self._header_pending = 0  # 1 while the first buffered chunk is the header, not a row
         header = ",".join(self.columns) + "\n"
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        flags = os.O_RDWR | os.O_CREAT | os.O_APPEND
+        try:
+            fd = os.open(self.path, flags | os.O_EXCL, 0o644)
+            self.created = True
+        except FileExistsError:
+            fd = os.open(self.path, flags, 0o644)
+            self.created = False
         self._fd: int | None = fd
         try:
             existing = _truncate_partial_line(fd)
@@ -169,10 +180,13 @@ class CsvLogWriter:
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
                 lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
                 self._state[1].append("".join(lines) + header)
+                self._header_pending = 1
                 self.flush()
         except BaseException:
             os.close(fd)
             self._fd = None
+            if self.created:
+                os.unlink(self.path)
             raise
         self._last_flush = self._clock()
 
@@ -186,6 +200,7 @@ class CsvLogWriter:
             raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
         if found is None:
             self._state[1].append(header)
+            self._header_pending = 1
 
     @property
     def closed(self) -> bool:
@@ -236,6 +251,8 @@ class CsvLogWriter:
                 os.write(self._fd, data[done:])
             os.fsync(self._fd)
             self._state = (base + len(data), rows[k:])
+            self.rows_kept += k - self._header_pending
+            self._header_pending = 0
             self._last_flush = self._clock()
         finally:
             self._in_flush = False

@@ -87,7 +87,7 @@ class PhyphoxSource(Source):
         self._after: dict[str, float | None] = dict.fromkeys(self.buffers)
         self.session: str | None = None
         self.measuring: bool | None = None
-        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX, name=self.name)
         self.polls = 0
         self.malformed = 0
         self.sessions = 0

@@ -34,10 +34,12 @@ skips ahead counts the missing batches (``missed_batches``).
 ``accept`` rejects, with a reason and without raising: a body that is not JSON or not an
 object, a ``payload`` that is not a list, and each entry that is not an object, has no
 string ``name``, a ``time`` that is not an integer ns, or values that are missing, not
-numbers or not finite; the good entries of the batch are kept. When entries are waiting and this batch would make
-more than ``max_queued`` (``run`` is not keeping up or not running) the batch is refused
-(``reason`` says so; the endpoint should answer 503). ``open_url`` opens a ``sensorlogger:``
-URL (``imutrack.drivers.open_source``).
+numbers or not finite; the good entries of the batch are kept. A batch of more used entries
+than ``max_queued`` is refused as ``too_large`` (413); one that would make more than
+``max_queued`` waiting (``run`` is not keeping up or not running) as ``queue_full`` (503): a
+batch is queued whole or not at all, and what is queued is never dropped (the service waits
+for room in its buffer, ``waits_for_room``). ``BODY_SCHEMA`` is the JSON Schema of a body.
+``open_url`` opens a ``sensorlogger:`` URL (``imutrack.drivers.open_source``).
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ from ..source import PushSource, Sink
 from ..url import BOOLEAN, Choice, Option, SourceUrl
 from .stream import MAX_AGE, SampleStream, nanoseconds, real
 
-__all__ = ["SensorLoggerPushSource", "ENTRY_VALUES", "PLATFORMS", "URL_OPTIONS", "open_url"]
+__all__ = ["BODY_SCHEMA", "SensorLoggerPushSource", "ENTRY_VALUES", "PLATFORMS", "URL_OPTIONS", "open_url"]
 
 #: The platforms the app runs on (they differ in the sign of acceleration; see the module docstring).
 PLATFORMS = ("android", "ios")
@@ -68,6 +70,32 @@ ENTRY_VALUES = {
     "gravity": ("x", "y", "z"),
     "magnetometer": ("x", "y", "z"),
     "orientation": ("qw", "qx", "qy", "qz"),
+}
+#: JSON Schema of a pushed body (what the app sends; ``accept`` checks each entry itself).
+BODY_SCHEMA = {
+    "type": "object",
+    "title": "SensorLoggerBatch",
+    "required": ["payload"],
+    "properties": {
+        "messageId": {"type": "integer", "description": "batch counter of the session (skips are counted)"},
+        "sessionId": {"type": "string", "description": "a new session restarts the time base"},
+        "deviceId": {"type": "string"},
+        "payload": {
+            "type": "array",
+            "description": "readings, any order",
+            "items": {
+                "type": "object",
+                "required": ["name", "time", "values"],
+                "properties": {
+                    "name": {"type": "string", "description": "sensor: " + ", ".join(ENTRY_VALUES)
+                             + " (others are ignored)", "examples": ["gyroscope"]},
+                    "time": {"type": "integer", "description": "UTC epoch, ns"},
+                    "values": {"type": "object", "additionalProperties": {"type": "number"},
+                               "description": "x, y, z (rad/s, m/s^2, uT) or qw, qx, qy, qz (orientation)"},
+                },
+            },
+        },
+    },
 }
 # Order of entries at one instant: what the gyro sample needs comes before it.
 _ORDER = {"gravity": 0, "totalacceleration": 1, "accelerometer": 1, "magnetometer": 2, "orientation": 3,
@@ -84,6 +112,7 @@ class SensorLoggerPushSource(PushSource):
 
     kind = "sensorlogger"
     push_path = "sensorlogger"
+    body_schema = BODY_SCHEMA
     WAIT = 0.1  # s, longest wait of run for a batch (bounds its reaction to stop)
 
     def __init__(self, *, platform: str = "android", standardised: bool = False, max_age: float = 0.1,
@@ -136,10 +165,10 @@ class SensorLoggerPushSource(PushSource):
     def accept(self, body) -> dict:
         """Validate and queue one pushed batch (bytes, str or an already parsed dict).
 
-        Returns {"ok": bool, "error": None | "bad_body" | "queue_full", "accepted": n entries
+        Returns {"ok": bool, "error": None | "bad_body" | "too_large" | "queue_full", "accepted": n entries
         queued, "rejected": n bad entries, "ignored": n entries of unused sensors, "reason": str | None}
         (the reason of the bad body, the full queue, or the first bad entry). An HTTP endpoint
-        answers 200 when ok, 400 for "bad_body", 503 for "queue_full".
+        answers 200 when ok, 400 for "bad_body", 413 for "too_large", 503 for "queue_full".
         """
         batch, reason = _parse_body(body)
         if batch is None:
@@ -148,8 +177,14 @@ class SensorLoggerPushSource(PushSource):
                 self.last_error = reason
             return {"ok": False, "error": "bad_body", "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason}
         session, device, message_id, entries, rejected, ignored, entry_reason = batch
+        if len(entries) > self.max_queued:
+            with self._ready:
+                self.refused_batches += 1
+                self.last_error = f"a batch of {len(entries)} entries; at most {self.max_queued} are queued"
+                return {"ok": False, "error": "too_large", "accepted": 0, "rejected": 0, "ignored": 0,
+                        "reason": self.last_error}
         with self._ready:
-            if self._queued and self._queued + len(entries) > self.max_queued:
+            if self._queued + len(entries) > self.max_queued:
                 self.refused_batches += 1
                 self.last_error = "queue full: the source is not consuming batches"
                 return {"ok": False, "error": "queue_full", "accepted": 0, "rejected": 0, "ignored": 0,

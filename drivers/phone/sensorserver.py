@@ -85,7 +85,7 @@ class SensorServerSource(Source):
         self._wanted = wanted
         self._stream = SampleStream(max_age)
         self._ns0: int | None = None
-        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX)
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX, name=self.name)
         self.messages = 0
         self.malformed = 0
         self.ignored = 0

@@ -1,4 +1,4 @@
-"""What routes depend on, through ``Depends``: the running tracker, its source, the settings.
+"""What routes depend on, through ``Depends``: the running tracker, its source, the settings, the streams.
 
 ``create_app`` puts the tracker and the settings on ``app.state``; these read them back.
 They are ``async`` because they never block: FastAPI runs a plain ``def`` dependency in its
@@ -15,8 +15,10 @@ from imutrack.drivers.source import PushSource
 
 from ..settings import Settings
 from ..tracker import Tracker
+from .errors import ApiError
+from .streams import Streams
 
-__all__ = ["PushSourceDep", "SettingsDep", "TrackerDep"]
+__all__ = ["PushSourceDep", "SettingsDep", "StreamsDep", "TrackerDep", "require_json"]
 
 
 async def get_tracker(request: Request) -> Tracker:
@@ -27,8 +29,14 @@ async def get_settings(request: Request) -> Settings:
     return request.app.state.settings
 
 
+async def get_streams(request: Request) -> Streams:
+    """The app's open streams (api.orientation.Streams)."""
+    return request.app.state.streams
+
+
 TrackerDep = Annotated[Tracker, Depends(get_tracker)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+StreamsDep = Annotated[Streams, Depends(get_streams)]
 
 
 async def get_push_source(tracker: TrackerDep) -> PushSource:
@@ -37,3 +45,11 @@ async def get_push_source(tracker: TrackerDep) -> PushSource:
 
 
 PushSourceDep = Annotated[PushSource, Depends(get_push_source)]
+
+
+async def require_json(request: Request) -> None:
+    """The request body is JSON by its Content-Type (application/json, any parameters); else ApiError 415."""
+    given = request.headers.get("content-type", "")
+    if given.partition(";")[0].strip().lower() != "application/json":
+        raise ApiError(415, "unsupported_media_type",
+                       f"the body must be Content-Type: application/json, got {given or 'none'!r}")

@@ -6,7 +6,10 @@ Every response with a status of 400 or more has the body
 
 ``error`` is stable and meant for programs (``no_estimate``, ``bad_body``, ``queue_full``,
 ``too_large``, ``invalid_request``, ``not_found``, ``method_not_allowed``,
-``internal_error``, or the snake-cased ImutrackError class, e.g. ``usage_error``);
+``unsupported_media_type``, ``internal_error``; from service.guard ``bad_host``,
+``unauthorized``, ``cross_origin``; from service.server ``headers_too_large``,
+``request_timeout``, ``too_many_connections``; from the streams ``too_many_streams``,
+``shutting_down``; or the snake-cased ImutrackError class, e.g. ``usage_error``);
 ``message`` may change wording. ``detail`` carries structured extras where there are any:
 the failed fields of a 422 (``[{"loc": [...], "msg": ..., "type": ...}]``), where to look
 next for a 503 before the first sample.
@@ -28,6 +31,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from imutrack.errors import ImutrackError, MissingDependencyError, SourceError, UsageError
 
@@ -92,16 +96,28 @@ async def _validation_error(_request: Request, exc: RequestValidationError) -> J
     return error_response(422, "invalid_request", message, errors)
 
 
+def _allowed_methods(request: Request) -> str:
+    """The methods of every route at the request's path (Starlette's 405 names only the first route's)."""
+    methods: set[str] = set()
+    for route in request.app.router.routes:
+        if getattr(route, "methods", None) and route.matches(request.scope)[0] != Match.NONE:
+            methods |= route.methods
+    return ", ".join(sorted(methods))
+
+
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     phrase = HTTPStatus(exc.status_code).phrase
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:
+        headers["Allow"] = _allowed_methods(request) or headers.get("Allow", "")
     if isinstance(exc.detail, str) and exc.detail != phrase:
         message = exc.detail
     else:  # Starlette's own 404, 405, ...: say which request
         message = f"{request.method} {request.url.path}: {phrase.lower()}"
-        allowed = (exc.headers or {}).get("Allow")
+        allowed = headers.get("Allow")
         if allowed:
             message += f" (allowed: {allowed})"
-    return error_response(exc.status_code, _snake(phrase), message, headers=exc.headers)
+    return error_response(exc.status_code, _snake(phrase), message, headers=headers or None)
 
 
 async def _internal_error(_request: Request, _exc: Exception) -> JSONResponse:

@@ -2,6 +2,11 @@
 
 Both send the bytes service.state rendered once per estimator update: a request costs one
 reference read and the write of ready bytes.
+
+Streams are bounded: at most ``Settings.max_streams`` are open at once (503 ``too_many_streams``
+beyond), each polls at ``hz`` between 0.1 and the estimator's rate (the source's sample rate),
+sends a keepalive comment after ``stream_keepalive_s`` without an event whatever ``hz`` is, and
+ends by itself within ``Streams.STEP_S`` once the server stops (service.server.Server; api.streams).
 """
 
 from __future__ import annotations
@@ -9,14 +14,20 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter, Query
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response, StreamingResponse
 
 from ..tracker import Tracker
-from .deps import SettingsDep, TrackerDep
+from .deps import SettingsDep, StreamsDep, TrackerDep
 from .errors import ApiError, error_responses
 from .models import OrientationModel
+from .streams import Streams
 
-__all__ = ["ESTIMATE_RESPONSES", "estimate_response", "router"]
+__all__ = ["ESTIMATE_RESPONSES", "MAX_STREAM_HZ", "MIN_STREAM_HZ", "estimate_response", "router"]
+
+#: Hz, the bounds of /stream?hz (at most the estimator's rate, too, when that is known).
+MIN_STREAM_HZ = 0.1
+MAX_STREAM_HZ = 1000.0
 
 router = APIRouter(tags=["orientation"])
 
@@ -42,22 +53,42 @@ async def orientation(tracker: TrackerDep) -> Response:
     return estimate_response(tracker)
 
 
-async def _events(tracker: Tracker, period_s: float, keepalive_s: float):
-    """Yield each newly published state's ready bytes as an SSE event, checking every period_s
-    (s); a comment line after keepalive_s (s) without one, so a quiet source is not a dead link."""
+class _StreamResponse(StreamingResponse):
+    """A StreamingResponse that gives its place in ``streams`` back however it ends."""
+
+    def __init__(self, content, streams: Streams) -> None:
+        super().__init__(content, media_type="text/event-stream", headers=_NO_CACHE)
+        self._streams = streams
+
+    async def __call__(self, scope, receive, send) -> None:
+        try:
+            await super().__call__(scope, receive, send)
+        finally:
+            self._streams.release()
+
+
+async def _events(tracker: Tracker, period_s: float, keepalive_s: float, streams: Streams):
+    """Yield each newly published state's ready bytes as an SSE event, looking every period_s (s);
+    a comment line after keepalive_s (s) without anything sent, so a quiet source is not a dead
+    link; return when ``streams`` closes."""
+    clock = asyncio.get_running_loop().time
     last = None
-    quiet = 0.0
-    while True:
-        state = tracker.state
-        if state is not None and state is not last:
-            last = state
-            quiet = 0.0
-            yield b"data: " + state.json_bytes + b"\n\n"
-        elif quiet >= keepalive_s:
-            quiet = 0.0
+    now = clock()
+    next_look = now
+    last_sent = now
+    while not streams.closing:
+        if now >= next_look:
+            next_look = max(next_look + period_s, now)
+            state = tracker.state
+            if state is not None and state is not last:
+                last = state
+                last_sent = now
+                yield b"data: " + state.json_bytes + b"\n\n"
+        if now - last_sent >= keepalive_s:
+            last_sent = now
             yield b": keepalive\n\n"
-        await asyncio.sleep(period_s)
-        quiet += period_s
+        await asyncio.sleep(min(next_look - now, last_sent + keepalive_s - now, Streams.STEP_S))
+        now = clock()
 
 
 @router.get(
@@ -65,14 +96,28 @@ async def _events(tracker: Tracker, period_s: float, keepalive_s: float):
     response_class=StreamingResponse,
     responses={
         200: {"content": {"text/event-stream": {}}, "description": "one `data:` event per new estimate"},
-        **error_responses({422: "hz out of range (error invalid_request)"}),
+        **error_responses({
+            422: "hz out of range, or above the estimator's rate (error invalid_request)",
+            503: "as many streams are open as the service serves (error too_many_streams), "
+                 "or it is stopping (shutting_down)",
+        }),
     },
 )
 async def stream(
     tracker: TrackerDep,
     settings: SettingsDep,
-    hz: float = Query(30.0, gt=0.0, le=1000.0, description="maximum events per second"),
+    streams: StreamsDep,
+    hz: float = Query(30.0, ge=MIN_STREAM_HZ, le=MAX_STREAM_HZ,
+                      description="events per second at most, Hz; also at most the estimator's rate "
+                      "(the source's sample rate, where known)"),
 ) -> StreamingResponse:
-    """Server-Sent Events: each new estimate as `data: <the /orientation document>`, at most ``hz`` a second."""
-    events = _events(tracker, 1.0 / hz, settings.stream_keepalive_s)
-    return StreamingResponse(events, media_type="text/event-stream", headers=_NO_CACHE)
+    """Server-Sent Events: each new estimate as `data: <the /orientation document>`, at most ``hz`` a second;
+    `: keepalive` comments when there is nothing new for ``stream_keepalive_s``."""
+    rate = tracker.rate_hz
+    if rate is not None and hz > rate:
+        raise RequestValidationError([{
+            "loc": ("query", "hz"), "type": "less_than_equal", "input": hz,
+            "msg": f"Input should be less than or equal to {rate:g}, the estimator's rate (Hz)",
+        }])
+    streams.acquire()
+    return _StreamResponse(_events(tracker, 1.0 / hz, settings.stream_keepalive_s, streams), streams)

@@ -1,40 +1,54 @@
 """POST /push/<name>: the body a device pushes, handed to the running PushSource's ``accept``.
 
-``create_app`` mounts this router, at ``/push/<source.push_path>``, only when the source
-accepts pushes (drivers.source.PushSource); otherwise the path is a 404 like any other.
-The body is read in chunks up to ``Settings.push_max_bytes`` (413 beyond) and parsed off
-the event loop, so streams and other requests go on meanwhile.
+``create_app`` mounts the router of ``router_for(source)``, at ``/push/<source.push_path>``,
+only when the source accepts pushes (drivers.source.PushSource); otherwise the path is a 404
+like any other. The body must be ``Content-Type: application/json`` (415 otherwise; the
+OpenAPI document gives the source's ``body_schema``), is read in chunks up to
+``Settings.push_max_bytes`` (413 beyond) and parsed off the event loop, so streams and other
+requests go on meanwhile. A batch is either queued whole or refused with a status (413 larger
+than the source ever queues, 503 while its queue is full): nothing accepted is dropped.
 """
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.concurrency import run_in_threadpool
 
-from .deps import PushSourceDep, SettingsDep
+from imutrack.drivers.source import PushSource
+
+from .deps import PushSourceDep, SettingsDep, require_json
 from .errors import ApiError, error_responses
 from .models import PushResultModel
 
-__all__ = ["router"]
-
-router = APIRouter(tags=["push"])
+__all__ = ["router_for"]
 
 #: HTTP status of each refusal code of PushSource.accept.
-_REFUSED = {"bad_body": 400, "queue_full": 503}
+_REFUSED = {"bad_body": 400, "too_large": 413, "queue_full": 503}
 
 
-@router.post(
-    "",
-    response_model=PushResultModel,
-    responses=error_responses({
-        400: "not a body the source reads (error bad_body)",
-        413: "the body is larger than push_max_bytes (error too_large)",
-        503: "the source's queue is full: the body was refused (error queue_full)",
-    }),
-)
+def router_for(source: PushSource) -> APIRouter:
+    """The push endpoint of ``source``, its request body documented by ``source.body_schema``."""
+    router = APIRouter(tags=["push"])
+    router.post(
+        "",
+        response_model=PushResultModel,
+        dependencies=[Depends(require_json)],
+        responses=error_responses({
+            400: "not a body the source reads (error bad_body)",
+            413: "the body is larger than push_max_bytes, or has more entries than the source queues "
+                 "(error too_large)",
+            415: "the body is not Content-Type: application/json (error unsupported_media_type)",
+            503: "the source's queue is full: the body was refused, send it again later (error queue_full)",
+        }),
+        openapi_extra={"requestBody": {"required": True, "content": {
+            "application/json": {"schema": source.body_schema}}}},
+    )(push)
+    return router
+
+
 async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict:
     """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
-    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger)."""
+    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond loopback)."""
     limit = settings.push_max_bytes
     body = bytearray()
     async for chunk in request.stream():

@@ -2,11 +2,24 @@
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
 
-__all__ = ["Progress", "stop_on_signals"]
+__all__ = ["Progress", "log_warnings", "stop_on_signals"]
+
+
+def log_warnings() -> None:
+    """Print the warnings of imutrack's loggers (e.g. a source that cannot connect yet) on stderr,
+    one line each: ``imutrack: <message>``."""
+    logger = logging.getLogger("imutrack")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("imutrack: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.WARNING)
+        logger.propagate = False
 
 
 def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> None:

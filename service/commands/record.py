@@ -5,7 +5,9 @@
 
 The log is crash-safe (see drivers.logs.csvlog): rows are flushed at a bounded
 interval, SIGINT and SIGTERM close it cleanly, and after a kill -9 the file still
-reads, missing at most the last flush interval. ``--raw FILE`` (serial sources)
+reads, missing at most the last flush interval. A full disk (any write error) stops the
+recording with one line saying how many samples the file kept, and exit status 2; a file
+the recording created and could keep nothing in is removed. ``--raw FILE`` (serial sources)
 also keeps the bytes exactly as the device sent them, for replay through its parser.
 """
 
@@ -13,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 import threading
 
@@ -20,7 +23,7 @@ from imutrack.drivers import open_source
 from imutrack.drivers.serial_source import SerialSource
 from imutrack.errors import ImutrackError, UsageError
 
-from .common import stop_on_signals
+from .common import log_warnings, stop_on_signals
 
 __all__ = ["add_parser"]
 
@@ -41,6 +44,7 @@ def add_parser(commands) -> None:
 def run(args: argparse.Namespace) -> int:
     from imutrack.drivers.logs import CsvLogWriter
 
+    log_warnings()
     source = open_source(args.source)
     if args.raw and not isinstance(source, SerialSource):
         raise UsageError(f"--raw needs a serial source; {source.name} delivers no raw bytes")
@@ -53,10 +57,20 @@ def run(args: argparse.Namespace) -> int:
         # Every sensor gets its columns (empty fields when a reading is missing): a serial
         # source may reveal its magnetometer only once its protocol is detected.
         writer = CsvLogWriter(args.output, ("gyr", "acc", "mag"), metadata, flush_interval_s=args.flush_interval)
-    except (OSError, ValueError) as exc:
+    except OSError as exc:
+        raise ImutrackError(f"{args.output}: {exc.strerror or exc}; nothing recorded (0 samples kept)") from None
+    except ValueError as exc:
         raise ImutrackError(f"{args.output}: {exc}") from None
+    failure: list[OSError] = []
+
+    def close_writer() -> None:
+        try:
+            writer.close()
+        except OSError as exc:
+            failure.append(exc)
+
     with contextlib.ExitStack() as cleanup:
-        cleanup.callback(writer.close)
+        cleanup.callback(close_writer)
         if args.raw and isinstance(source, SerialSource):  # --raw with another source was refused above
             try:
                 raw = cleanup.enter_context(open(args.raw, "ab"))
@@ -67,7 +81,14 @@ def run(args: argparse.Namespace) -> int:
         stop_on_signals(stop, args.duration)
 
         def sink(sample) -> bool:
-            writer.write(sample)
+            if failure:
+                return False
+            try:
+                writer.write(sample)
+            except OSError as exc:  # the disk is full (or gone): stop, and say what was kept
+                failure.append(exc)
+                stop.set()
+                return False
             return True
 
         reader = threading.Thread(target=source.run, args=(sink, stop), name="imutrack-record", daemon=True)
@@ -77,5 +98,12 @@ def run(args: argparse.Namespace) -> int:
             pass
         stop.set()
         reader.join()  # sources return within their bounded read or sleep once stop is set
+    if failure:
+        if writer.created and writer.rows_kept == 0:
+            os.unlink(args.output)
+        kept = writer.rows_kept
+        where = f"{args.output} kept {kept} samples" if kept or not writer.created else f"{args.output} removed"
+        raise ImutrackError(f"cannot write {args.output}: {failure[0].strerror or failure[0]}; stopped, {where} "
+                            f"(of {writer.rows_written} received)")
     print(f"imutrack record: {writer.rows_written} samples written, {writer.rows_rejected} rejected", file=sys.stderr)
     return 0

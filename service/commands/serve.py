@@ -2,12 +2,17 @@
 
 Every flag is a setting of service.settings.Settings (``--buffer-capacity`` is
 ``buffer_capacity``, also ``IMUTRACK_BUFFER_CAPACITY``): a flag given wins over the
-environment, the environment over the default. ``--params FILE`` tunes the estimator.
+environment, the environment over the default; a list setting (``--allow-host``, ``--cors``)
+takes comma-separated values and may be repeated. ``--params FILE`` tunes the estimator.
+
+Beyond loopback (``--host 0.0.0.0``) without ``--token`` a token is generated; the URL printed
+carries it (``?token=``), as Jupyter's does.
 """
 
 from __future__ import annotations
 
 import argparse
+import secrets
 import signal
 import socket
 import typing
@@ -18,6 +23,7 @@ from imutrack.orientation.fusion import FusionFilter
 
 from ..params_file import load_params
 from ..settings import DEFAULTS, ENV_PREFIX, Settings, flag
+from .common import log_warnings
 
 __all__ = ["add_parser"]
 
@@ -33,24 +39,29 @@ def add_parser(commands) -> None:
         choices = typing.get_args(field.annotation) if typing.get_origin(field.annotation) is typing.Literal else None
         what = f"{field.description}; one of {', '.join(choices)}" if choices else field.description
         default = getattr(DEFAULTS, name)
+        listed = typing.get_origin(field.annotation) is tuple
+        shown = "none" if default in (None, ()) else default
         # No argparse default and no type: Settings validates flags and environment alike.
         serve.add_argument(
             flag(name),
             dest=name,
+            action="append" if listed else "store",
             metavar="FILE" if name == "params" else name.rsplit("_", 1)[-1].upper(),
-            help=f"{what} (default: {'none' if default is None else default}; "
-            f"env {ENV_PREFIX}{name.upper()})".replace("%", "%%"),
+            help=f"{what} (default: {shown}; env {ENV_PREFIX}{name.upper()})".replace("%", "%%"),
         )
     serve.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    import uvicorn
-
     from ..app import create_app
+    from ..server import Server
     from ..tracker import Tracker
 
+    log_warnings()
     settings = Settings.resolve(**{name: getattr(args, name) for name in Settings.model_fields})
+    generated = not settings.loopback_only and settings.token is None
+    if generated:  # never open to a network silently
+        settings = settings.model_copy(update={"token": secrets.token_urlsafe(24)})
     params = None if settings.params is None else load_params(settings.params)
     source = open_source(settings.source)
     estimator = FusionFilter(params, mode=settings.mode)
@@ -61,21 +72,19 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ImutrackError(f"cannot listen on {settings.host}:{settings.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
-    print(f"imutrack: serving {source.name} on http://{host}:{port} (GET /, /orientation, /stream, /health, /docs)",
-          flush=True)
-    # Live streams never end by themselves: they are given shutdown_grace_s to go when the server stops.
-    config = uvicorn.Config(
-        create_app(tracker, settings),
-        log_level=settings.log_level,
-        access_log=False,
-        # uvicorn annotates this int, but hands it to asyncio.timeout, which takes seconds as a float
-        timeout_graceful_shutdown=settings.shutdown_grace_s,  # type: ignore[arg-type]
-    )
+    server = Server(create_app(tracker, settings), settings)
+    shown = f"[{host}]" if ":" in host else host
+    query = "" if settings.token is None else f"?token={settings.token}"
+    print(f"imutrack: serving {source.name} on http://{shown}:{port}/{query} "
+          "(GET /, /orientation, /stream, /health, /docs)", flush=True)
+    if generated:
+        print(f"imutrack: --host {settings.host} reaches beyond this machine: every request needs the token above "
+              "(Authorization: Bearer TOKEN or ?token=TOKEN); give --token or IMUTRACK_TOKEN to choose it", flush=True)
     # uvicorn shuts down gracefully on SIGINT/SIGTERM and then re-raises the signal
     # to the handlers that were there before; make those a no-op so that a requested
     # stop ends the command with status 0 instead of a KeyboardInterrupt.
     for stop_signal in (signal.SIGINT, signal.SIGTERM):
         signal.signal(stop_signal, lambda *_: None)
-    uvicorn.Server(config).run(sockets=[sock])
+    server.run(sockets=[sock])
     print("imutrack: stopped", flush=True)
     return 0

@@ -1,0 +1,192 @@
+"""How the app is served: uvicorn with every bound of the HTTP connection, and a clean stop.
+
+What uvicorn's own options bound (read in uvicorn 0.57's httptools protocol, the one
+``http="auto"`` picks when httptools is installed, as uvicorn[standard] does):
+
+* ``timeout_keep_alive``: only the idle time between two requests of a connection (armed when
+  a response completes, cancelled by any byte received). Used: ``keepalive_timeout_s``.
+* ``limit_concurrency``: answers 503 to a request whose head completes while that many
+  connections or tasks exist; connections that never finish a head are not refused, not
+  counted against anything and never timed out. Not used: the cap below covers it.
+* ``h11_max_incomplete_event_size``: the h11 protocol only; httptools has no head limit.
+
+So ``BoundedHttpToolsProtocol`` adds, from the settings:
+
+* a head limit: a request head larger than ``max_header_bytes`` gets 431 and the connection
+  closes; no more of a head than that is ever handed to the parser (a pipelined head that
+  follows a body in the same read may reach one read, 256 KiB, before it is counted);
+* a head deadline: a connection that has not sent a whole head ``header_timeout_s`` after
+  connecting, or after the head's first byte, gets 408 and is closed (slow-loris);
+* a body deadline: a body that stalls for ``body_timeout_s`` between two reads gets 408 (or
+  is just closed once its response has started); time while the server itself has paused
+  reading (flow control) does not count;
+* a connection cap: beyond ``max_connections`` open connections a new one gets 503 and is
+  closed at once.
+
+Refusals have the one error body (service.api.errors), rendered once. The per-request cost
+is a few attribute updates: the head deadline is one timer per connection, the body
+deadline a timer only for bodies that span reads.
+
+``Server`` is uvicorn's server that first ends the app's open streams when it stops
+(service.api.orientation.Streams), so they finish as responses instead of being cancelled.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+
+import uvicorn
+from fastapi import FastAPI
+from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+from .api.errors import error_response
+from .settings import Settings
+
+__all__ = ["BoundedHttpToolsProtocol", "Server"]
+
+
+def _raw_error(status: int, error: str, message: str) -> bytes:
+    """A whole HTTP/1.1 response with the error body, closing the connection."""
+    response = error_response(status, error, message, headers={"Connection": "close"})
+    lines = [f"HTTP/1.1 {status} {_PHRASES[status]}".encode()]
+    lines += [name + b": " + value for name, value in response.raw_headers]
+    return b"\r\n".join(lines) + b"\r\n\r\n" + response.body
+
+
+_PHRASES = {408: "Request Timeout", 431: "Request Header Fields Too Large", 503: "Service Unavailable"}
+
+
+class BoundedHttpToolsProtocol(HttpToolsProtocol):
+    """uvicorn's httptools protocol with the bounds of the module docstring; ``bounded(settings)``
+    makes the subclass that carries a set of them (uvicorn instantiates the class per connection)."""
+
+    max_header_bytes = 64 * 1024
+    header_timeout_s = 10.0
+    body_timeout_s = 10.0
+    max_connections = 256
+    _TOO_LARGE = b""
+    _TIMED_OUT = b""
+    _BUSY = b""
+
+    @classmethod
+    def bounded(cls, settings: Settings) -> type[BoundedHttpToolsProtocol]:
+        return type(cls.__name__, (cls,), {
+            "max_header_bytes": settings.max_header_bytes,
+            "header_timeout_s": settings.header_timeout_s,
+            "body_timeout_s": settings.body_timeout_s,
+            "max_connections": settings.max_connections,
+            "_TOO_LARGE": _raw_error(431, "headers_too_large",
+                                     f"the request head is larger than {settings.max_header_bytes} bytes"),
+            "_TIMED_OUT": _raw_error(408, "request_timeout", "the request did not arrive in time"),
+            "_BUSY": _raw_error(503, "too_many_connections",
+                                f"the service has {settings.max_connections} connections open; try again later"),
+        })
+
+    def connection_made(self, transport) -> None:
+        super().connection_made(transport)
+        self._head_bytes = 0
+        self._reading_head = True
+        self._reading_body = False
+        self._body_timer: asyncio.TimerHandle | None = None
+        self._head_timer: asyncio.TimerHandle | None = None
+        if len(self.connections) > self.max_connections:
+            self._refuse(self._BUSY)
+            return
+        self._head_timer = self.loop.call_later(self.header_timeout_s, self._timed_out)
+
+    def connection_lost(self, exc) -> None:
+        self._cancel_timers()
+        super().connection_lost(exc)
+
+    def data_received(self, data: bytes) -> None:
+        limit = self.max_header_bytes
+        while data and self._reading_head:
+            # Hand the parser no more of a head than the limit: a larger one is refused unparsed.
+            room = limit - self._head_bytes
+            chunk, data = data[:room], data[room:]
+            self._head_bytes += len(chunk)
+            if self._head_timer is None:
+                self._head_timer = self.loop.call_later(self.header_timeout_s, self._timed_out)
+            super().data_received(chunk)
+            if self.transport.is_closing():
+                return
+            if self._reading_head and self._head_bytes >= limit:
+                self._refuse(self._TOO_LARGE)
+                return
+        if data:
+            super().data_received(data)
+        if self._reading_body and not self.transport.is_closing():
+            if self._body_timer is not None:
+                self._body_timer.cancel()
+            self._body_timer = self.loop.call_later(self.body_timeout_s, self._body_stalled)
+
+    def on_headers_complete(self) -> None:
+        self._reading_head = False
+        self._reading_body = True
+        if self._head_timer is not None:
+            self._head_timer.cancel()
+            self._head_timer = None
+        super().on_headers_complete()
+
+    def on_message_complete(self) -> None:
+        super().on_message_complete()
+        self._reading_body = False
+        if self._body_timer is not None:
+            self._body_timer.cancel()
+            self._body_timer = None
+        self._reading_head = True  # what follows is the next request's head
+        self._head_bytes = 0
+
+    def _timed_out(self) -> None:
+        self._head_timer = None
+        if not self.transport.is_closing():
+            self._refuse(self._TIMED_OUT)
+
+    def _body_stalled(self) -> None:
+        self._body_timer = None
+        if self.transport.is_closing():
+            return
+        if self.flow.read_paused:  # the server stopped reading, not the client
+            self._body_timer = self.loop.call_later(self.body_timeout_s, self._body_stalled)
+        elif self.cycle is not None and self.cycle.response_started:
+            self.transport.close()
+        else:
+            self._refuse(self._TIMED_OUT)
+
+    def _refuse(self, response: bytes) -> None:
+        self._cancel_timers()
+        if self.cycle is not None and not self.cycle.response_complete:
+            self.cycle.disconnected = True  # the app's own answer, if any, goes nowhere
+            self.cycle.message_event.set()
+        self.transport.write(response)
+        self.transport.close()
+
+    def _cancel_timers(self) -> None:
+        for timer in (self._head_timer, self._body_timer):
+            if timer is not None:
+                timer.cancel()
+        self._head_timer = self._body_timer = None
+
+
+class Server(uvicorn.Server):
+    """uvicorn serving ``app`` (from service.app.create_app) with the bounds of ``settings``."""
+
+    def __init__(self, app: FastAPI, settings: Settings) -> None:
+        config = uvicorn.Config(
+            app,
+            http=BoundedHttpToolsProtocol.bounded(settings),
+            ws="none",
+            lifespan="on",
+            log_level=settings.log_level,
+            access_log=False,
+            # uvicorn annotates these int, but hands them to call_later and asyncio.timeout (seconds, float)
+            timeout_keep_alive=settings.keepalive_timeout_s,  # type: ignore[arg-type]
+            timeout_graceful_shutdown=settings.shutdown_grace_s,  # type: ignore[arg-type]
+        )
+        super().__init__(config)
+        self.app = app
+
+    async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
+        self.app.state.streams.close()
+        await super().shutdown(sockets)
