@@ -11,7 +11,7 @@
     POST /push/NAME    a push source's endpoint (Sensor Logger: /push/sensorlogger, source
                        sensorlogger:), only while such a source runs
     GET /docs          the OpenAPI page (Swagger UI), GET /redoc the same in ReDoc: both from assets
-                       the app serves itself (the fastapi-offline package), nothing from a CDN
+                       the app serves itself (service.api.docs), nothing from a CDN
 
 Every error has one body, {"error": code, "message": line, "detail": extra} (service.api.errors).
 Every request passes service.guard first (Host, token, origin; CORS only for --cors origins).
@@ -23,12 +23,11 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.middleware.cors import CORSMiddleware
-from fastapi_offline import FastAPIOffline
 
 from imutrack.drivers.source import PushSource
 from imutrack.errors import ConfigError
 
-from .api import control, health, orientation, page, push
+from .api import control, docs, health, orientation, page, push
 from .api.errors import EXCEPTION_HANDLERS, error_responses
 from .api.streams import Streams
 from .guard import Guard
@@ -66,23 +65,33 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
     settings = Settings.resolve() if settings is None else settings
     if not settings.loopback_only and settings.token is None:
         raise ConfigError(f"--host {settings.host} reaches beyond this machine: give --token (or IMUTRACK_TOKEN)")
-    app = FastAPIOffline(
+    app = FastAPI(
         title="imutrack",
         summary="Real-time orientation of a phone or IMU",
         description="Orientation as a unit quaternion (w, x, y, z), sensor-to-earth, earth frame ENU. "
         'Every error answers {"error": machine code, "message": one line, "detail": extra or null}.',
         lifespan=_lifespan,
+        docs_url=None,  # api.docs serves both pages, from assets of its own
+        redoc_url=None,
         exception_handlers=EXCEPTION_HANDLERS,
     )
     app.state.tracker = tracker
     app.state.settings = settings
     app.state.streams = Streams(settings.max_streams)
-    for router in (orientation.router, health.router, page.router):
-        app.include_router(router, responses=_GUARDED)
-    app.include_router(control.router, responses={**_GUARDED, **_STATE_CHANGING})
+    included = [(orientation.router, "", _GUARDED), (health.router, "", _GUARDED), (page.router, "", _GUARDED),
+                (control.router, "", {**_GUARDED, **_STATE_CHANGING})]
     if isinstance(tracker.source, PushSource):
-        app.include_router(push.router_for(tracker.source), prefix=f"/push/{tracker.source.push_path}",
-                           responses={**_GUARDED, **_STATE_CHANGING})
+        included.append((push.router_for(tracker.source), f"/push/{tracker.source.push_path}",
+                         {**_GUARDED, **_STATE_CHANGING}))
+    app.include_router(docs.router)
+    app.mount(docs.ASSETS, docs.assets())
+    allow: dict[str, set[str]] = {}
+    for router, prefix, responses in included:
+        app.include_router(router, prefix=prefix, responses=responses)
+        for route in router.routes:
+            allow.setdefault(prefix + route.path, set()).update(route.methods)  # type: ignore[attr-defined]
+    # The Allow header of a 405 (api.errors): every method of the path, not the first route's alone.
+    app.state.allow = {path: ", ".join(sorted(methods)) for path, methods in allow.items()}
     if settings.cors:
         app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors), allow_methods=["GET", "POST", "DELETE"],
                            allow_headers=["Authorization", "Content-Type"])

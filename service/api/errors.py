@@ -31,7 +31,6 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
-from starlette.routing import Match
 
 from imutrack.errors import ImutrackError, MissingDependencyError, SourceError, UsageError
 
@@ -96,20 +95,11 @@ async def _validation_error(_request: Request, exc: RequestValidationError) -> J
     return error_response(422, "invalid_request", message, errors)
 
 
-def _allowed_methods(request: Request) -> str:
-    """The methods of every route at the request's path (Starlette's 405 names only the first route's)."""
-    methods: set[str] = set()
-    for route in request.app.router.routes:
-        if getattr(route, "methods", None) and route.matches(request.scope)[0] != Match.NONE:
-            methods |= route.methods
-    return ", ".join(sorted(methods))
-
-
 async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
     phrase = HTTPStatus(exc.status_code).phrase
     headers = dict(exc.headers or {})
-    if exc.status_code == 405:
-        headers["Allow"] = _allowed_methods(request) or headers.get("Allow", "")
+    if exc.status_code == 405:  # Starlette's names the first route of the path only; app.state.allow all
+        headers["Allow"] = getattr(request.app.state, "allow", {}).get(request.url.path, headers.get("Allow", ""))
     if isinstance(exc.detail, str) and exc.detail != phrase:
         message = exc.detail
     else:  # Starlette's own 404, 405, ...: say which request

@@ -13,17 +13,18 @@ import urllib.error
 import urllib.request
 from contextlib import contextmanager
 
-import uvicorn
+from imutrack.service.server import Server
 
 from . import IMUTRACK, wait_for
 
 
 @contextmanager
 def running_server(app):
-    """Serve ``app`` with uvicorn on a free 127.0.0.1 port; yields the base URL."""
+    """Serve ``app`` (from create_app) as ``imutrack serve`` does, with its settings' bounds
+    (service.server.Server: uvicorn), on a free 127.0.0.1 port; yields the base URL."""
     sock = socket.create_server(("127.0.0.1", 0))
     port = sock.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, log_level="warning", access_log=False, timeout_graceful_shutdown=2))
+    server = Server(app, app.state.settings)
     thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
     try:
