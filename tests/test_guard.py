@@ -1,0 +1,325 @@
+"""Who may use the service (service.guard): the Host, the token, the origin, CORS and JSON bodies,
+through a real uvicorn server on 127.0.0.1, and a cross-origin page in headless Chromium."""
+
+from __future__ import annotations
+
+import http.client
+import http.server
+import json
+import os
+import re
+import signal
+import subprocess
+import threading
+from contextlib import contextmanager
+from urllib.parse import urlsplit
+
+import pytest
+
+from imutrack.drivers import open_source
+from imutrack.errors import ConfigError
+from imutrack.orientation.fusion import FusionFilter
+from imutrack.orientation.sample import Sample, Vec3
+from imutrack.service.app import create_app
+from imutrack.service.settings import Settings
+from imutrack.service.tracker import Tracker
+from support import IMUTRACK, wait_for
+from support.browser import CHROMIUM, Browser
+from support.serving import running_server
+
+BATCH = json.dumps({"sessionId": "s", "payload": [
+    {"name": "gyroscope", "time": 1_000_000_000 + k * 10_000_000, "values": {"x": 0.0, "y": 0.0, "z": 0.1}}
+    for k in range(5)]}).encode()
+
+
+class Served:
+    """A push-source service whose commands (reset, tare) are counted, and every response recorded."""
+
+    def __init__(self, settings: Settings | None = None) -> None:
+        self.tracker = Tracker(open_source("sensorlogger:"), FusionFilter())
+        self.commands: list = []
+        run_command = self.tracker.command
+        self.tracker.command = lambda action: (self.commands.append(action), run_command(action))[1]
+        # An estimate from the start, so that a command that runs answers 200 (not 503 no_estimate).
+        self.tracker.process([Sample(0.01 * k, Vec3(0.0, 0.0, 0.1)) for k in range(3)])
+        self.app = create_app(self.tracker, settings or Settings())
+        self.seen: list[tuple[str, str, int]] = []
+        self.app.add_middleware(_Recorder, seen=self.seen)  # the outermost: it sees the guard's refusals too
+
+    @property
+    def batches(self) -> int:
+        return self.tracker.source.status()["batches"]
+
+
+class _Recorder:
+    def __init__(self, app, seen: list) -> None:
+        self.app, self.seen = app, seen
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+
+        async def recording(message):
+            if message["type"] == "http.response.start":
+                self.seen.append((scope["method"], scope["path"], message["status"]))
+            await send(message)
+
+        await self.app(scope, receive, recording)
+
+
+def call(url: str, method: str = "GET", path: str = "/health", body: bytes | None = None,
+         headers: dict | None = None) -> tuple[int, dict, dict]:
+    """(status, JSON body or {}, lower-cased headers) of one request with exactly ``headers``
+    (http.client sends Host from the URL unless ``headers`` has one)."""
+    connection = http.client.HTTPConnection(urlsplit(url).netloc, timeout=10)
+    headers = dict(headers or {})
+    skip_host = "Host" in headers
+    connection.putrequest(method, path, skip_host=skip_host, skip_accept_encoding=True)
+    for name, value in headers.items():
+        connection.putheader(name, value)
+    if body is not None:
+        connection.putheader("Content-Length", str(len(body)))
+    connection.endheaders(body)
+    response = connection.getresponse()
+    raw = response.read()
+    connection.close()
+    answer = json.loads(raw) if raw and response.getheader("content-type", "").startswith("application/json") else {}
+    return response.status, answer, {k.lower(): v for k, v in response.getheaders()}
+
+
+JSON = {"Content-Type": "application/json"}
+
+
+# -- Host ----------------------------------------------------------------------------------------
+
+def test_host_must_name_this_service():
+    served = Served(Settings(allow_host=("imutrack.lan",)))
+    with running_server(served.app) as url:
+        port = urlsplit(url).port
+        for host in (f"127.0.0.1:{port}", f"localhost:{port}", f"[::1]:{port}", "LOCALHOST", f"imutrack.lan:{port}"):
+            assert call(url, headers={"Host": host})[0] == 200, host
+        for host in ("evil.example", f"evil.example:{port}", "127.0.0.1.evil.example", "192.168.1.5", "localhost:x"):
+            status, body, _ = call(url, headers={"Host": host})
+            assert (status, body["error"]) == (400, "bad_host"), host
+            assert "--allow-host" in body["message"]
+        status, body, _ = call(url, path="/orientation", headers={"Host": "rebound.example"})
+        assert (status, body["error"]) == (400, "bad_host")  # DNS rebinding reads nothing
+
+
+def test_a_wildcard_bind_accepts_ip_addresses_but_not_other_names():
+    served = Served(Settings(host="0.0.0.0", token="t0ken"))
+    auth = {"Authorization": "Bearer t0ken"}
+    with running_server(served.app) as url:
+        for host in ("192.168.1.5:8000", "10.0.0.7", "[fe80::1]:8000", "127.0.0.1"):
+            assert call(url, headers={"Host": host, **auth})[0] == 200, host
+        assert call(url, headers={"Host": "rebound.example:8000", **auth})[0] == 400
+
+
+def test_allow_host_and_cors_are_settings_lists():
+    assert Settings.resolve(allow_host=["a.lan,B.lan", "c.lan"]).allow_host == ("a.lan", "b.lan", "c.lan")
+    os.environ["IMUTRACK_ALLOW_HOST"] = "x.lan, y.lan"
+    try:
+        assert Settings.resolve().allow_host == ("x.lan", "y.lan")
+    finally:
+        del os.environ["IMUTRACK_ALLOW_HOST"]
+    with pytest.raises(ConfigError, match="--cors"):
+        Settings.resolve(cors="app.example")
+
+
+# -- token ---------------------------------------------------------------------------------------
+
+def test_beyond_loopback_the_service_is_never_open_without_a_token():
+    tracker = Tracker(open_source("sensorlogger:"), FusionFilter())
+    with pytest.raises(ConfigError, match="--token"):
+        create_app(tracker, Settings(host="0.0.0.0"))
+
+
+def test_the_token_by_header_query_or_cookie():
+    served = Served(Settings(token="s3cret-token"))
+    with running_server(served.app) as url:
+        status, body, headers = call(url, path="/orientation")
+        assert (status, body["error"], headers["www-authenticate"]) == (401, "unauthorized", "Bearer")
+        assert call(url, headers={"Authorization": "Bearer wrong"})[0] == 401
+        assert call(url, path="/health?token=wrong")[0] == 401
+        assert call(url, headers={"Cookie": "imutrack_token=wrong"})[0] == 401
+        status, _, headers = call(url, headers={"Authorization": "Bearer s3cret-token"})
+        assert status == 200 and "set-cookie" not in headers
+        # ?token= (a URL is all Sensor Logger can set) answers, and leaves the cookie for the page.
+        status, _, headers = call(url, path="/?token=s3cret-token")
+        assert status == 200
+        cookie = headers["set-cookie"]
+        assert cookie.startswith("imutrack_token=s3cret-token;")
+        assert "HttpOnly" in cookie and "SameSite=Strict" in cookie
+        assert call(url, headers={"Cookie": "other=1; imutrack_token=s3cret-token"})[0] == 200
+        status, answer, _ = call(url, "POST", "/push/sensorlogger?token=s3cret-token", BATCH, JSON)
+        assert status == 200 and answer["accepted"] == 5
+        assert call(url, "POST", "/push/sensorlogger", BATCH, JSON)[0] == 401
+        assert call(url, "POST", "/reset")[0] == 401
+    assert served.batches == 1 and len(served.commands) == 0
+
+
+def _serve_beyond_loopback(env: dict) -> tuple[subprocess.Popen, str]:
+    process = subprocess.Popen([IMUTRACK, "serve", "--host", "0.0.0.0", "--port", "0", "--source", "sensorlogger:"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    first = process.stdout.readline()
+    second = process.stdout.readline() if "IMUTRACK_TOKEN" not in env else ""
+    return process, first + second
+
+
+@pytest.mark.parametrize("given", [None, "chosen-token"])
+def test_serve_beyond_loopback_prints_the_url_with_its_token(given):
+    env = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
+    if given:
+        env["IMUTRACK_TOKEN"] = given
+    process, printed = _serve_beyond_loopback(env)
+    try:
+        match = re.search(r"http://0\.0\.0\.0:(\d+)/\?token=([\w-]+)", printed)
+        assert match, printed
+        port, token = match.groups()
+        assert token == given if given else len(token) >= 24
+        assert given or "every request needs the token" in printed
+        url = f"http://127.0.0.1:{port}"
+        assert call(url)[0] == 401
+        assert call(url, path=f"/health?token={token}")[0] == 200
+        assert call(url, headers={"Authorization": f"Bearer {token}"})[0] == 200
+    finally:
+        process.send_signal(signal.SIGINT)
+        assert process.wait(20) == 0
+        process.stdout.close()
+        process.stderr.close()
+
+
+# -- origin, CORS, content type --------------------------------------------------------------------
+
+STATE_CHANGES = [("POST", "/reset", None), ("POST", "/tare?kind=full", None), ("DELETE", "/tare", None),
+                 ("POST", "/push/sensorlogger", BATCH)]
+
+
+def test_state_changes_from_another_origin_are_refused_and_change_nothing():
+    served = Served()
+    with running_server(served.app) as url:
+        for method, path, body in STATE_CHANGES:
+            for header in ({"Origin": "http://evil.example"}, {"Origin": "null"},
+                           {"Referer": "http://evil.example/attack.html"}, {"Origin": "http://127.0.0.1:1"},
+                           {"Origin": "http://localhost:" + url.rsplit(":", 1)[1]}):
+                status, answer, _ = call(url, method, path, body, {**JSON, **header})
+                assert (status, answer["error"]) == (403, "cross_origin"), (method, path, header)
+        assert served.commands == [] and served.batches == 0
+        # The service's own origin, and clients that are no page at all, may. (The scheme is not
+        # compared: one host and port is one server, whatever a TLS proxy in front of it speaks.)
+        for method, path, body in STATE_CHANGES:
+            assert call(url, method, path, body, {**JSON, "Origin": url})[0] == 200, (method, path)
+            assert call(url, method, path, body, {**JSON, "Referer": url + "/"})[0] == 200, (method, path)
+            assert call(url, method, path, body, JSON)[0] == 200, (method, path)
+        # Reads from anywhere answer, but CORS is off: no page of another origin may read them.
+        status, _, headers = call(url, headers={"Origin": "http://evil.example"})
+        assert status == 200 and "access-control-allow-origin" not in headers
+    assert len(served.commands) == 9 and served.batches == 3
+
+
+def test_cors_lets_the_named_origin_in_and_no_other():
+    served = Served(Settings(cors=("http://app.example:9000",), token="tok"))
+    preflight = {"Origin": "http://app.example:9000", "Access-Control-Request-Method": "POST",
+                 "Access-Control-Request-Headers": "authorization"}
+    with running_server(served.app) as url:
+        status, _, headers = call(url, "OPTIONS", "/reset", None, preflight)  # carries no token
+        assert status == 200 and headers["access-control-allow-origin"] == "http://app.example:9000"
+        status, _, headers = call(url, "POST", "/reset", None,
+                                  {"Origin": "http://app.example:9000", "Authorization": "Bearer tok"})
+        assert status == 200 and headers["access-control-allow-origin"] == "http://app.example:9000"
+        assert call(url, "POST", "/reset", None, {"Origin": "http://app.example:9000"})[0] == 401
+        assert call(url, "POST", "/reset", None, {"Origin": "http://other.example", "Authorization": "Bearer tok"})[0] \
+            == 403
+        status, _, headers = call(url, "OPTIONS", "/reset", None, {**preflight, "Origin": "http://other.example"})
+        assert status == 401 and "access-control-allow-origin" not in headers
+    assert len(served.commands) == 1
+
+
+def test_the_push_body_must_be_declared_json():
+    served = Served()
+    with running_server(served.app) as url:
+        for kind in ("text/plain", "application/x-www-form-urlencoded", "multipart/form-data; boundary=x", None):
+            status, answer, _ = call(url, "POST", "/push/sensorlogger", BATCH, {"Content-Type": kind} if kind else {})
+            assert (status, answer["error"]) == (415, "unsupported_media_type"), kind
+        assert served.batches == 0
+        status, answer, _ = call(url, "POST", "/push/sensorlogger", BATCH,
+                                 {"Content-Type": "Application/JSON; charset=utf-8"})
+        assert status == 200 and answer["accepted"] == 5
+    assert served.batches == 1
+
+
+# -- a page of another origin in Chromium ---------------------------------------------------------
+
+ATTACK = """<!doctype html><meta charset="utf-8"><title>attacker</title>
+<iframe name="sink" style="display:none"></iframe>
+<form id="form" method="post" action="TARGET/reset" target="sink"></form>
+<script>
+const target = "TARGET";
+window.attack = async () => {
+  const tries = [
+    fetch(target + "/reset", {method: "POST", mode: "no-cors"}),
+    fetch(target + "/tare?kind=full", {method: "POST", mode: "no-cors"}),
+    fetch(target + "/tare", {method: "DELETE"}),
+    fetch(target + "/push/sensorlogger", {method: "POST", mode: "no-cors", body: BATCH}),
+    fetch(target + "/push/sensorlogger", {method: "POST", mode: "no-cors", body: BATCH,
+                                           headers: {"Content-Type": "text/plain"}}),
+    fetch(target + "/push/sensorlogger", {method: "POST", body: BATCH,
+                                           headers: {"Content-Type": "application/json"}}),
+    fetch(target + "/orientation").then(r => r.text()),
+  ];
+  document.getElementById("form").submit();
+  const results = await Promise.allSettled(tries);
+  return results.map(r => r.status === "fulfilled" ? (r.value.type || "read") : "blocked");
+};
+</script>"""
+
+
+@contextmanager
+def page_server(html: str):
+    """A second local server, on another port: the attacker's origin."""
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            data = html.encode()
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html; charset=utf-8")
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+        def log_message(self, *args):
+            pass
+
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield f"http://127.0.0.1:{server.server_address[1]}"
+    finally:
+        server.shutdown()
+        server.server_close()
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_a_page_of_another_origin_cannot_reset_tare_or_push():
+    served = Served()
+    with running_server(served.app) as url:
+        html = ATTACK.replace("TARGET", url).replace("BATCH", json.dumps(BATCH.decode()))
+        with page_server(html) as attacker, Browser(attacker + "/") as browser:
+            wait_for(lambda: browser.evaluate("typeof window.attack") == "function", "the attacker's page")
+            outcomes = browser.evaluate("window.attack()")
+            wait_for(lambda: ("POST", "/reset", 403) in served.seen and len(
+                [s for s in served.seen if s[1] == "/reset"]) >= 2, "the form post to arrive")
+            seen_in_attack = list(served.seen)
+            # The target's own page may do what the attacker's may not (the control).
+            browser.call("Page.navigate", url=url + "/")
+            wait_for(lambda: browser.evaluate("location.href") == url + "/", "the service's page")
+            own = browser.evaluate("fetch('/tare?kind=full', {method: 'POST'}).then(r => r.status)")
+    # Every attempt reached the service and was refused; none changed anything.
+    assert outcomes[-1] == "blocked"  # and the page could not read the estimate either (CORS off)
+    refused = {(method, path) for method, path, status in seen_in_attack if status == 403}
+    assert {("POST", "/reset"), ("POST", "/tare"), ("POST", "/push/sensorlogger")} <= refused, seen_in_attack
+    changed = [s for s in seen_in_attack if s[0] in ("POST", "PUT", "PATCH", "DELETE") and s[2] < 400]
+    assert changed == [], changed
+    assert served.batches == 0 and len(served.commands) == 1  # the one command is the control's
+    assert own == 200
