@@ -247,9 +247,13 @@ class CsvLogWriter:
             base, rows = self._state
             k = len(rows)
             data = "".join(rows[:k]).encode()
-            while (done := os.fstat(self._fd).st_size - base) < len(data):
-                os.write(self._fd, data[done:])
-            os.fsync(self._fd)
+            try:
+                while (done := os.fstat(self._fd).st_size - base) < len(data):
+                    os.write(self._fd, data[done:])
+                os.fsync(self._fd)
+            except OSError:  # a full disk: keep the whole rows that made it, and say so
+                self._keep_whole_rows(base, rows[:k])
+                raise
             self._state = (base + len(data), rows[k:])
             self.rows_kept += k - self._header_pending
             self._header_pending = 0
@@ -259,6 +263,27 @@ class CsvLogWriter:
             if self._close_requested:
                 self._close_requested = False
                 self.close()
+
+    def _keep_whole_rows(self, base: int, rows: list[str]) -> None:
+        """After a failed write: cut the file back to the last whole row written, count those rows
+        as kept and drop them from the buffer (the rest stays buffered for a later flush)."""
+        assert self._fd is not None
+        try:
+            done = os.fstat(self._fd).st_size - base
+            whole, size = 0, 0
+            for row in rows:
+                length = len(row.encode())
+                if size + length > done:
+                    break
+                whole, size = whole + 1, size + length
+            os.ftruncate(self._fd, base + size)
+            os.fsync(self._fd)
+        except OSError:
+            return  # the file is as it is; rows_kept stays what is known
+        if whole:
+            self.rows_kept += whole - self._header_pending
+            self._header_pending = 0
+        self._state = (base + size, self._state[1][whole:])
 
     def close(self) -> None:
         """Flush and close; idempotent, safe from a signal handler or finally block."""
