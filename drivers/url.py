@@ -92,9 +92,10 @@ class Number:
         if self.at_least is not None and self.at_most is not None:
             text += f" in {self.at_least:g}..{self.at_most:g}"
         else:
-            for sign, bound in ((">", self.above), (">=", self.at_least), ("<=", self.at_most)):
-                if bound is not None:
-                    text += f" {sign} {bound:g}"
+            bounds = [f"{sign} {bound:g}" for sign, bound in ((">", self.above), (">=", self.at_least),
+                                                              ("<=", self.at_most)) if bound is not None]
+            if bounds:
+                text += " " + " and ".join(bounds)
         return text + "".join(f" or {word!r}" for word in self.words)
 
     def __call__(self, text: str) -> float | int | str:

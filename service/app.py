@@ -83,6 +83,7 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
     if isinstance(tracker.source, PushSource):
         included.append((push.router_for(tracker.source), f"/push/{tracker.source.push_path}",
                          {**_GUARDED, **_STATE_CHANGING}))
+    app.router.routes.insert(0, orientation.HOT_ROUTE)  # before every other route: see its docstring
     app.include_router(docs.router)
     app.mount(docs.ASSETS, docs.assets())
     allow: dict[str, set[str]] = {}

@@ -72,6 +72,11 @@ class Estimator(Protocol):
 class Tracker:
     """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
 
+    #: s, the shortest time between two batches of the estimator thread, so at most 1000 states are
+    #: rendered and published a second: above 1 kHz the samples of a millisecond are stepped together
+    #: (each still at its own dt) and published once. Below that every sample is published on arrival.
+    MIN_BATCH_S = 0.001
+
     def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
                  stale_after_s: float = DEFAULTS.stale_after_s) -> None:
         """buffer_capacity: samples queued for the estimator; stale_after_s: a source that has
@@ -133,11 +138,16 @@ class Tracker:
             self._reader_done.set()
 
     def _estimate(self) -> None:
+        clock, period = time.monotonic, self.MIN_BATCH_S
         while True:
             reader_done = self._reader_done.is_set()
             samples = self.buffer.drain(timeout=0.05)
             if samples:
+                started = clock()
                 self.process(samples)
+                rest = started + period - clock()
+                if rest > 0.0:  # let the next samples gather: one step and one publication for them all
+                    time.sleep(rest)
             elif reader_done:  # nothing can arrive any more, and nothing is left
                 return
 

@@ -35,6 +35,9 @@ class SimSource(Source):
 
     #: Samples generated per chunk are those of this many seconds of simulated time.
     CHUNK_S = 0.05
+    #: s, the shortest sleep between deliveries: above 1 kHz the samples due within a millisecond are
+    #: handed on together (as a USB device delivers in 1 ms frames), not each after a wake-up of its own.
+    WAKE_S = 0.001
 
     def __init__(
         self,
@@ -91,7 +94,8 @@ class SimSource(Source):
                         t0 = sample.t
                     due = start + (sample.t - t0) / self.speed
                     while (wait := due - time.monotonic()) > 0.0:
-                        if stop.wait(min(wait, 0.1)):
+                        # at least WAKE_S: the samples due meanwhile go on together after it
+                        if stop.wait(min(max(wait, self.WAKE_S), 0.1)):
                             return
                     self.samples += 1
                     if not deliver(sample, q_true):

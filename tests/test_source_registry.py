@@ -70,7 +70,8 @@ def test_an_unknown_option_names_the_valid_ones_everywhere(scheme, log_file):
 def test_a_bad_number_is_the_same_error_everywhere(scheme, bad, log_file):
     number = SCHEMES[scheme][2]
     words = " or 'max'" if number == "speed" else ""
-    expected = f"{number} must be a number > 0{words}, got {bad!r}"
+    bound = " and <= 10000" if scheme == "sim" else ""  # the simulator's rate, Hz (simulator.source.MAX_RATE_HZ)
+    expected = f"{number} must be a number > 0{bound}{words}, got {bad!r}"
     assert url_problem(f"{base(scheme, log_file)}?{number}={bad}") == expected
 
 
@@ -134,8 +135,9 @@ def test_sim_urls():
     assert isinstance(sim, SimSource)
     assert (sim.rate_hz, sim.seed, sim.speed, sim.profile_name) == (100.0, 4, 2.0, "coning")
     assert open_source("sim").profile_name == "random"
-    assert url_problem("sim?rate=fast") == "rate must be a number > 0, got 'fast'"
-    assert url_problem("sim?rate=-5") == "rate must be a number > 0, got '-5'"
+    assert url_problem("sim?rate=fast") == "rate must be a number > 0 and <= 10000, got 'fast'"
+    assert url_problem("sim?rate=-5") == "rate must be a number > 0 and <= 10000, got '-5'"
+    assert url_problem("sim?rate=10001") == "rate must be a number > 0 and <= 10000, got '10001'"
     assert url_problem("sim?seed=-1") == "seed must be an integer >= 0, got '-1'"
     assert url_problem("sim?seed=1.5") == "seed must be an integer >= 0, got '1.5'"
     assert url_problem("sim:wobble").startswith("unknown motion profile 'wobble'; known: ")
