@@ -145,16 +145,25 @@ def test_streams_beyond_the_cap_get_503_and_a_closed_one_frees_its_place():
 
 
 def test_stream_rate_is_between_a_tenth_of_a_hertz_and_the_estimator_rate():
+    """hz outside 0.1..1000 is refused; above the source's rate (200 Hz) the stream looks no more
+    often than that rate (so a page asking 60 Hz of a 50 Hz device still streams)."""
     tracker = Tracker(open_source("sim:random?rate=200"), FusionFilter())
-    with running_server(create_app(tracker)) as url:
-        for hz in ("0.05", "0", "-1", "1e-300", "201", "1e9", "nan"):
+    app = create_app(tracker)
+    with running_server(app) as url:
+        for hz in ("0.05", "0", "-1", "1e-300", "1001", "1e9", "nan", "inf"):
             status, body = get_json(url + f"/stream?hz={hz}")
             assert (status, body["error"]) == (422, "invalid_request"), hz
-        assert "200" in get_json(url + "/stream?hz=201")[1]["message"]
-        for hz in ("0.1", "200"):
+        for hz in ("0.1", "200", "1000"):
             response = open_stream(url, f"?hz={hz}")
             assert response.status == 200 and response.readline().startswith(b"data: {")
             response.close()
+        # At hz=1000 of a 200 Hz source: at most one event per estimate, about 200 a second at most.
+        response = open_stream(url, "?hz=1000")
+        started, events = time.monotonic(), 0
+        while time.monotonic() - started < 1.0:
+            events += response.readline().startswith(b"data: ")
+        response.close()
+    assert 20 < events <= 1.2 * 200 * (time.monotonic() - started)
 
 
 def test_keepalive_comments_come_at_their_own_period_whatever_hz_is():

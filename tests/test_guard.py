@@ -323,3 +323,18 @@ def test_a_page_of_another_origin_cannot_reset_tare_or_push():
     assert changed == [], changed
     assert served.batches == 0 and len(served.commands) == 1  # the one command is the control's
     assert own == 200
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_the_page_opened_with_its_token_keeps_working_through_the_cookie():
+    """Opened once as /?token=T, the page's own stream and health requests carry the token (its cookie)."""
+    served = Served(Settings(token="page-token"))
+    with running_server(served.app) as url, Browser(url + "/?token=page-token") as browser:
+        wait_for(lambda: browser.evaluate("window.imutrack && window.imutrack.frames >= 1"), "a streamed frame")
+        wait_for(lambda: browser.evaluate("window.imutrack.health !== undefined && window.imutrack.health !== null"),
+                 "the page's health poll")
+        health = browser.evaluate("window.imutrack.health")
+        status = browser.evaluate("fetch('/orientation').then(r => r.status)")
+    assert health["samples"]["integrated"] == 3 and status == 200
+    assert ("GET", "/stream", 200) in served.seen and ("GET", "/health", 200) in served.seen
+    assert not [s for s in served.seen if s[2] == 401]

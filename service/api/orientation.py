@@ -4,7 +4,8 @@ Both send the bytes service.state rendered once per estimator update: a request 
 reference read and the write of ready bytes.
 
 Streams are bounded: at most ``Settings.max_streams`` are open at once (503 ``too_many_streams``
-beyond), each polls at ``hz`` between 0.1 and the estimator's rate (the source's sample rate),
+beyond), each looks for news at ``hz`` between 0.1 and 1000 (422 outside), and no more often
+than the estimator's rate (the source's sample rate; a larger ``hz`` is taken as that rate),
 sends a keepalive comment after ``stream_keepalive_s`` without an event whatever ``hz`` is, and
 ends by itself within ``Streams.STEP_S`` once the server stops (service.server.Server; api.streams).
 """
@@ -14,7 +15,6 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter, Query, Request
-from fastapi.exceptions import RequestValidationError
 from fastapi.responses import Response, StreamingResponse
 from starlette.routing import Route
 
@@ -26,7 +26,7 @@ from .streams import Streams
 
 __all__ = ["ESTIMATE_RESPONSES", "HOT_ROUTE", "MAX_STREAM_HZ", "MIN_STREAM_HZ", "estimate_response", "router"]
 
-#: Hz, the bounds of /stream?hz (at most the estimator's rate, too, when that is known).
+#: Hz, the bounds of /stream?hz (a larger hz than the estimator's rate is taken as that rate).
 MIN_STREAM_HZ = 0.1
 MAX_STREAM_HZ = 1000.0
 
@@ -106,7 +106,7 @@ async def _events(tracker: Tracker, period_s: float, keepalive_s: float, streams
     responses={
         200: {"content": {"text/event-stream": {}}, "description": "one `data:` event per new estimate"},
         **error_responses({
-            422: "hz out of range, or above the estimator's rate (error invalid_request)",
+            422: "hz out of range (error invalid_request)",
             503: "as many streams are open as the service serves (error too_many_streams), "
                  "or it is stopping (shutting_down)",
         }),
@@ -117,16 +117,13 @@ async def stream(
     settings: SettingsDep,
     streams: StreamsDep,
     hz: float = Query(30.0, ge=MIN_STREAM_HZ, le=MAX_STREAM_HZ,
-                      description="events per second at most, Hz; also at most the estimator's rate "
-                      "(the source's sample rate, where known)"),
+                      description="events per second at most, Hz; above the estimator's rate (the source's "
+                      "sample rate, where known) the stream goes at that rate"),
 ) -> StreamingResponse:
     """Server-Sent Events: each new estimate as `data: <the /orientation document>`, at most ``hz`` a second;
     `: keepalive` comments when there is nothing new for ``stream_keepalive_s``."""
     rate = tracker.rate_hz
-    if rate is not None and hz > rate:
-        raise RequestValidationError([{
-            "loc": ("query", "hz"), "type": "less_than_equal", "input": hz,
-            "msg": f"Input should be less than or equal to {rate:g}, the estimator's rate (Hz)",
-        }])
+    if rate is not None and hz > rate:  # no more new estimates a second than that: no need to look more often
+        hz = rate
     streams.acquire()
     return _StreamResponse(_events(tracker, 1.0 / hz, settings.stream_keepalive_s, streams), streams)
