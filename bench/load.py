@@ -16,9 +16,11 @@ running); the load generator, wrk (Debian's ``wrk``: one thread, ``--connections
 connections), and the stream holder are pinned to core 1. wrk's own CPU use is reported, to
 show it is not the limit. Each round starts fresh servers and warms them up for 2 s.
 
-Per round: requests/s and p99 latency (wrk --latency) of both; for imutrack also the samples
-received, integrated and dropped (GET /health) and the stream events read. The summary gives the
-median ratio imutrack/bare of requests/s. Target (issue 11): >= 0.9 at p99 <= 10 ms, no drop.
+Per round: requests/s and p99 latency (wrk --latency) of both, and requests per CPU-second of
+the server process (all its threads: imutrack's ingest included), which other work on a shared
+machine disturbs less than requests/s; for imutrack also the samples received and dropped
+(GET /health) and the stream events read. The summary gives the median ratios imutrack/bare.
+Target (issue 11): >= 0.9 of the bare app's requests/s at p99 <= 10 ms, no sample dropped.
 """
 
 from __future__ import annotations
@@ -101,13 +103,23 @@ async def hold_streams(host: str, port: int, count: int, report: str) -> None:
 
 # -- the run -----------------------------------------------------------------------------------------
 
-def wrk(url: str, connections: int, duration: float) -> dict:
-    """Requests/s, p99 (ms) and wrk's CPU share of its core, from one wrk run on the client core."""
+def cpu_seconds(pid: int) -> float:
+    """CPU time (user + system, every thread) the process ``pid`` has used so far, s."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wrk(url: str, connections: int, duration: float, server_pid: int) -> dict:
+    """Requests/s, p99 (ms), wrk's CPU share of its core, and requests per CPU-second of the
+    server (which a machine shared with other work changes less than requests/s), from one wrk run."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    server_before = cpu_seconds(server_pid)
     started = time.monotonic()
     out = subprocess.run(pinned(CLIENT_CORE, "wrk", "-t1", f"-c{connections}", f"-d{duration:g}s", "--latency",
                                 url + "/orientation"), capture_output=True, text=True, check=True).stdout
     wall = time.monotonic() - started
+    server_cpu = cpu_seconds(server_pid) - server_before
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     rate = float(re.search(r"Requests/sec:\s+([\d.]+)", out).group(1))
@@ -115,7 +127,9 @@ def wrk(url: str, connections: int, duration: float) -> dict:
     p99 = float(value) * {"us": 1e-3, "ms": 1.0, "s": 1e3}[unit]
     errors = re.search(r"Non-2xx or 3xx responses: (\d+)", out)
     socket_errors = re.search(r"Socket errors: .*", out)
+    requests = int(re.search(r"(\d+) requests in", out).group(1))
     return {"rps": rate, "p99_ms": p99, "wrk_cpu": cpu / wall, "non_2xx": int(errors.group(1)) if errors else 0,
+            "per_cpu_s": requests / server_cpu if server_cpu > 0 else float("nan"), "server_cpu": server_cpu / wall,
             "socket_errors": socket_errors.group(0) if socket_errors else ""}
 
 
@@ -182,7 +196,7 @@ def round_imutrack(args, workdir: str) -> tuple[dict, bytes]:
     try:
         time.sleep(2.0)  # warm up: streams open, the estimator at its rate
         before = json.loads(get(url + "/health"))
-        result = wrk(url, args.connections, args.duration)
+        result = wrk(url, args.connections, args.duration, server.pid)
         health = json.loads(get(url + "/health"))
         document = get(url + "/orientation")
     finally:
@@ -230,28 +244,34 @@ def main() -> None:
     workdir = tempfile.mkdtemp(prefix="imutrack-load-")
     print(f"GET /orientation, {args.connections} connections, {args.duration:g} s per measurement, "
           f"{args.rounds} rounds; imutrack with sim at {args.rate:g} Hz and {args.streams} streams", flush=True)
-    print(f"{'round':>5} {'server':>8} {'req/s':>9} {'p99 ms':>7} {'wrk cpu':>7}  extra", flush=True)
-    ratios, rows = [], []
+    print(f"{'round':>5} {'server':>8} {'req/s':>9} {'p99 ms':>7} {'req/cpu-s':>9} {'srv cpu':>7} {'wrk cpu':>7}"
+          "  extra", flush=True)
+    ratios, cpu_ratios, rows = [], [], []
     for k in range(args.rounds):
         mine, document = round_imutrack(args, workdir)
         bare_server, bare_url = start_bare(document, workdir)
         try:
             time.sleep(2.0)
-            bare = wrk(bare_url, args.connections, args.duration)
+            bare = wrk(bare_url, args.connections, args.duration, bare_server.pid)
         finally:
             stop(bare_server, signal.SIGTERM)
         ratios.append(mine["rps"] / bare["rps"])
+        cpu_ratios.append(mine["per_cpu_s"] / bare["per_cpu_s"])
         rows.append((mine, bare))
-        print(f"{k + 1:>5} {'imutrack':>8} {mine['rps']:>9.0f} {mine['p99_ms']:>7.2f} {mine['wrk_cpu']:>7.0%}  "
+        print(f"{k + 1:>5} {'imutrack':>8} {mine['rps']:>9.0f} {mine['p99_ms']:>7.2f} {mine['per_cpu_s']:>9.0f} "
+              f"{mine['server_cpu']:>7.0%} {mine['wrk_cpu']:>7.0%}  "
               f"ingest {mine['ingest_hz']:.0f} Hz, dropped {mine['dropped']}, stream events "
               f"{mine['stream_events']}, streams ended {mine['streams_ended']}, non-2xx {mine['non_2xx']}, "
               f"exit {mine['exit']} {mine['socket_errors']}", flush=True)
-        print(f"{k + 1:>5} {'bare':>8} {bare['rps']:>9.0f} {bare['p99_ms']:>7.2f} {bare['wrk_cpu']:>7.0%}  "
-              f"ratio {ratios[-1]:.3f} {bare['socket_errors']}", flush=True)
+        print(f"{k + 1:>5} {'bare':>8} {bare['rps']:>9.0f} {bare['p99_ms']:>7.2f} {bare['per_cpu_s']:>9.0f} "
+              f"{bare['server_cpu']:>7.0%} {bare['wrk_cpu']:>7.0%}  "
+              f"ratio {ratios[-1]:.3f}, per CPU-s {cpu_ratios[-1]:.3f} {bare['socket_errors']}", flush=True)
     p99 = max(mine["p99_ms"] for mine, _ in rows)
+    p99_median = statistics.median(mine["p99_ms"] for mine, _ in rows)
     dropped = sum(mine["dropped"] for mine, _ in rows)
     print(f"ratio imutrack/bare requests/s: median {statistics.median(ratios):.3f} "
-          f"(rounds {', '.join(f'{r:.3f}' for r in ratios)}); imutrack p99 at most {p99:.2f} ms; "
+          f"(rounds {', '.join(f'{r:.3f}' for r in ratios)}); per server CPU-second: median "
+          f"{statistics.median(cpu_ratios):.3f}; imutrack p99: median {p99_median:.2f} ms, at most {p99:.2f} ms; "
           f"samples dropped {dropped}")
 
 

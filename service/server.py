@@ -149,17 +149,18 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             return
         if self.flow.read_paused:  # the server stopped reading, not the client
             self._body_timer = self.loop.call_later(self.body_timeout_s, self._body_stalled)
-        elif self.cycle is not None and self.cycle.response_started:
-            self.transport.close()
         else:
             self._refuse(self._TIMED_OUT)
 
     def _refuse(self, response: bytes) -> None:
         self._cancel_timers()
-        if self.cycle is not None and not self.cycle.response_complete:
-            self.cycle.disconnected = True  # the app's own answer, if any, goes nowhere
-            self.cycle.message_event.set()
-        self.transport.write(response)
+        cycle = self.cycle
+        answering = cycle is not None and cycle.response_started and not cycle.response_complete
+        if cycle is not None and not cycle.response_complete:
+            cycle.disconnected = True  # the app's own answer, if any, goes nowhere
+            cycle.message_event.set()
+        if not answering:  # never into the middle of a response already under way
+            self.transport.write(response)
         self.transport.close()
 
     def _cancel_timers(self) -> None:
@@ -185,8 +186,8 @@ class Server(uvicorn.Server):
             timeout_graceful_shutdown=settings.shutdown_grace_s,  # type: ignore[arg-type]
         )
         super().__init__(config)
-        self.app = app
+        self.imutrack_app = app
 
     async def shutdown(self, sockets: list[socket.socket] | None = None) -> None:
-        self.app.state.streams.close()
+        self.imutrack_app.state.streams.close()
         await super().shutdown(sockets)
