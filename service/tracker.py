@@ -74,6 +74,11 @@ class Estimator(Protocol):
 class Tracker:
     """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
 
+    #: s, the shortest time between two batches of the estimator thread, so at most 1000 states are
+    #: rendered and published a second: above 1 kHz the samples of a millisecond are stepped together
+    #: (each still at its own dt) and published once. Below that every sample is published on arrival.
+    MIN_BATCH_S = 0.001
+
     def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
                  stale_after_s: float = DEFAULTS.stale_after_s) -> None:
         """buffer_capacity: samples queued for the estimator; stale_after_s: a source that has
@@ -122,19 +127,31 @@ class Tracker:
             thread.join(timeout)
 
     def _read(self) -> None:
+        sink = self.buffer.put
+        if self.source.waits_for_room:  # back-pressure instead of refusals
+            stop, put_waiting = self._stop_reading, self.buffer.put_waiting
+
+            def sink(sample: Sample) -> bool:
+                return put_waiting(sample, stop)
+
         try:
-            self.source.run(self.buffer.put, self._stop_reading)
+            self.source.run(sink, self._stop_reading)
         except Exception as exc:  # a broken source must not take the service down
             self.source_error = f"{type(exc).__name__}: {exc}"
         finally:
             self._reader_done.set()
 
     def _estimate(self) -> None:
+        clock, period = time.monotonic, self.MIN_BATCH_S
         while True:
             reader_done = self._reader_done.is_set()
             samples = self.buffer.drain(timeout=0.05)
             if samples:
+                started = clock()
                 self.process(samples)
+                rest = started + period - clock()
+                if rest > 0.0:  # let the next samples gather: one step and one publication for them all
+                    time.sleep(rest)
             elif reader_done:  # nothing can arrive any more, and nothing is left
                 return
 
@@ -198,6 +215,16 @@ class Tracker:
         )
 
     # -- reporting -----------------------------------------------------------------
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Hz, the most estimates a second the tracker publishes: the source's nominal sample rate,
+        else the measured one; None while neither is known."""
+        rate = self.source.nominal_rate_hz
+        if rate is not None and math.isfinite(rate) and rate > 0.0:
+            return rate
+        period = self.clock.period
+        return 1.0 / period if period and math.isfinite(period) and period > 0.0 else None
 
     def health(self) -> dict:
         """Liveness and every counter, JSON-serialisable."""
