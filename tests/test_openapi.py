@@ -46,7 +46,7 @@ def test_every_operation_documents_its_request_body_and_responses():
         status, document = get_json(url + "/openapi.json")
     assert status == 200
     paths = document["paths"]
-    assert set(paths) == {"/orientation", "/stream", "/health", "/reset", "/tare", "/push/sensorlogger"}
+    assert set(paths) == {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare", "/push/sensorlogger"}
     for path, operations in paths.items():
         for method, operation in operations.items():
             responses = operation["responses"]
@@ -84,7 +84,8 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation():
         wait_for_json(url + "/orientation", what="an estimate")
         schema = schemathesis.openapi.from_url(url + "/openapi.json")
         operations = [result.ok() for result in schema.get_all_operations()]
-        assert len(operations) == 7  # GET /orientation, /stream, /health; POST /reset, /tare; DELETE /tare; push
+        assert len(operations) == 8  # GET /orientation, /stream, /health, /calibration; POST /reset, /tare;
+        # DELETE /tare; push
         pushed: list[int] = []
         for operation in operations:
             _fuzz(url, operation, pushed)

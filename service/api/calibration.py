@@ -12,13 +12,14 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from .deps import TrackerDep
+from .models import CalibrationDocumentModel
 
 __all__ = ["router"]
 
 router = APIRouter(tags=["calibration"])
 
 
-@router.get("/calibration")
+@router.get("/calibration", response_model=CalibrationDocumentModel)
 async def calibration(tracker: TrackerDep) -> dict:
     """{"calibration": the one in force (as in /health) or null, "coverage": {"points_uT": [[x, y, z], ...]
     (readings at least 2 uT apart, the last 1500), "count", "coverage" (0..1 of 288 equal-area

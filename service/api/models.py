@@ -132,6 +132,27 @@ class CalibrationModel(_Closed):
     acc: dict[str, list[float]] | None = Field(None, description="offset_m_s2, scale")
 
 
+class CoverageModel(_Closed):
+    """The magnetometer readings seen so far and how well they cover the sphere (service.coverage)."""
+
+    points_uT: list[list[float]] = Field(
+        description="readings (x, y, z) at least 2 uT apart, uT, sensor frame, the last 1500")
+    count: int = Field(description="how many points")
+    coverage: float | None = Field(
+        description="fraction 0..1 of 288 equal-area direction bins visited (null: no fit yet)")
+    residual_rms_uT: float | None = Field(description="RMS distance of the points from the fitted ellipsoid, uT")
+    field_uT: float | None = Field(description="fitted field strength, uT")
+    centre_uT: list[float] | None = Field(description="fitted hard-iron offset (x, y, z), uT")
+    problem: str | None = Field(description="why there is no fit yet (null: there is one)")
+
+
+class CalibrationDocumentModel(_Closed):
+    """GET /calibration: the calibration in force and the magnetometer's coverage of the sphere."""
+
+    calibration: CalibrationModel | None = Field(description="the calibration in force, as in /health (null: none)")
+    coverage: CoverageModel
+
+
 class HealthModel(_Closed):
     status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
     live: bool = Field(description="the source is live and delivered a sample recently")
