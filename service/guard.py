@@ -16,6 +16,13 @@
              header) nor a ``--cors`` origin gets 403 ``cross_origin``. A request with neither
              header does not come from a page (curl, a phone app) and passes.
 
+WebSockets (``/ws``, ``/devices/NAME/ws``, ``/relative/ws``) pass the same Host and token checks,
+and every WebSocket is held to the origin rule, whatever it does: browsers let a page of any
+origin open a WebSocket to any server, with the cookie, and the same-origin policy does not
+cover what it reads. A refused handshake gets the error body with its status (400, 401, 403) as
+the HTTP response, through the ASGI WebSocket denial response (uvicorn gives it), else a close
+with code 1008 (policy violation) before the handshake completes.
+
 CORS is off unless ``--cors ORIGIN`` names origins; then Starlette's CORSMiddleware, inside
 this one, answers their preflights (which carry no token and change nothing, so they pass
 the token check) and marks the responses they may read.
@@ -63,6 +70,15 @@ def _split_host(authority: str) -> tuple[str, int | None]:
     return name, port
 
 
+async def _refuse(response, scope, receive, send) -> None:
+    """Answer with ``response`` (an error body): as the HTTP response, also to a WebSocket handshake
+    where the server has the denial-response extension; otherwise close the WebSocket (1008)."""
+    if scope["type"] == "websocket" and "websocket.http.response" not in scope.get("extensions", {}):
+        await send({"type": "websocket.close", "code": 1008})
+        return
+    await response(scope, receive, send)
+
+
 def _is_ip(name: str) -> bool:
     try:
         ipaddress.ip_address(name)
@@ -86,7 +102,8 @@ class Guard:
             f"{COOKIE}={settings.token}; Path=/; HttpOnly; SameSite=Strict".encode())
 
     async def __call__(self, scope, receive, send) -> None:
-        if scope["type"] != "http":
+        kind = scope["type"]
+        if kind not in ("http", "websocket"):  # lifespan
             await self.app(scope, receive, send)
             return
         host = origin = referer = authorization = cookie = preflight = None
@@ -105,25 +122,26 @@ class Guard:
                 preflight = value
         if host is None or not self._host_allowed(host):
             shown = "none" if host is None else repr(host.decode("latin-1"))
-            await error_response(400, "bad_host", f"Host {shown} is not a name of this service; start it with "
-                                 "--allow-host NAME to accept that name")(scope, receive, send)
+            await _refuse(error_response(400, "bad_host", f"Host {shown} is not a name of this service; start it "
+                                         "with --allow-host NAME to accept that name"), scope, receive, send)
             return
-        method = scope["method"]
+        method = scope.get("method", "GET")  # a WebSocket's handshake is a GET
         from_cors = origin is not None and origin.decode("latin-1").lower() in self._cors
         set_cookie = False
         if self._token is not None and not (method == "OPTIONS" and preflight is not None and from_cors):
             verdict = self._token_verdict(authorization, cookie, scope["query_string"])
             if verdict is None:
-                await error_response(401, "unauthorized", _TOKEN_HINT,
-                                     headers={"WWW-Authenticate": "Bearer"})(scope, receive, send)
+                await _refuse(error_response(401, "unauthorized", _TOKEN_HINT, headers={"WWW-Authenticate": "Bearer"}),
+                              scope, receive, send)
                 return
-            set_cookie = verdict == "query"
-        if method in STATE_CHANGING and not from_cors:
+            set_cookie = verdict == "query" and kind == "http"
+        if (method in STATE_CHANGING or kind == "websocket") and not from_cors:
             seen = origin if origin is not None else referer
             if seen is not None and not self._same_origin(seen.decode("latin-1"), host.decode("latin-1")):
-                await error_response(403, "cross_origin", f"{method} from {seen.decode('latin-1')!r} refused: only "
-                                     "this service's own pages (and --cors origins) may change its state",
-                                     )(scope, receive, send)
+                what = "a WebSocket" if kind == "websocket" else method
+                await _refuse(error_response(403, "cross_origin", f"{what} from {seen.decode('latin-1')!r} refused: "
+                                             "only this service's own pages (and --cors origins) may change its state "
+                                             "or open a WebSocket"), scope, receive, send)
                 return
         if not set_cookie:
             await self.app(scope, receive, send)

@@ -27,6 +27,11 @@ Refusals have the one error body (service.api.errors), rendered once. The per-re
 is a few attribute updates: the head deadline is one timer per connection, the body
 deadline a timer only for bodies that span reads.
 
+A WebSocket handshake leaves this protocol for uvicorn's WebSocket protocol (websockets'
+sans-I/O implementation) with its deadlines cancelled; the WebSocket still counts against
+``max_connections``, its client's messages are bounded (``WS_MAX_MESSAGE_BYTES``) and it is
+pinged every 20 s (uvicorn's default), so a dead peer is found.
+
 ``Server`` is uvicorn's server that first ends the app's open streams when it stops
 (service.api.orientation.Streams), so they finish as responses instead of being cancelled.
 """
@@ -43,7 +48,10 @@ from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 from .api.errors import error_response
 from .settings import Settings
 
-__all__ = ["BoundedHttpToolsProtocol", "Server"]
+__all__ = ["BoundedHttpToolsProtocol", "Server", "WS_MAX_MESSAGE_BYTES"]
+
+#: bytes, the largest message a WebSocket client may send (the service reads none: larger ones close it).
+WS_MAX_MESSAGE_BYTES = 4096
 
 
 def _raw_error(status: int, error: str, message: str) -> bytes:
@@ -88,6 +96,7 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
         self._head_bytes = 0
         self._reading_head = True
         self._reading_body = False
+        self._upgraded = False
         self._body_timer: asyncio.TimerHandle | None = None
         self._head_timer: asyncio.TimerHandle | None = None
         if len(self.connections) > self.max_connections:
@@ -109,6 +118,10 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             if self._head_timer is None:
                 self._head_timer = self.loop.call_later(self.header_timeout_s, self._timed_out)
             super().data_received(chunk)
+            if self._upgraded:  # a WebSocket now: what followed the head is its first frames
+                if data:
+                    self.transport.get_protocol().data_received(data)
+                return
             if self.transport.is_closing():
                 return
             if self._reading_head and self._head_bytes >= limit:
@@ -137,6 +150,13 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             self._body_timer = None
         self._reading_head = True  # what follows is the next request's head
         self._head_bytes = 0
+
+    def handle_websocket_upgrade(self) -> None:
+        """Hand the connection to the WebSocket protocol; this one's deadlines end with it."""
+        self._cancel_timers()
+        self._reading_head = self._reading_body = False
+        self._upgraded = True
+        super().handle_websocket_upgrade()
 
     def _timed_out(self) -> None:
         self._head_timer = None
@@ -177,7 +197,12 @@ class Server(uvicorn.Server):
         config = uvicorn.Config(
             app,
             http=BoundedHttpToolsProtocol.bounded(settings),
-            ws="none",
+            # WebSockets (service.api.sockets) on websockets' sans-I/O protocol: a client's messages are
+            # read and dropped, so they are kept small; no compression (it costs CPU per document).
+            ws="websockets-sansio",
+            ws_max_size=WS_MAX_MESSAGE_BYTES,
+            ws_max_queue=8,
+            ws_per_message_deflate=False,
             lifespan="on",
             log_level=settings.log_level,
             access_log=False,

@@ -14,6 +14,7 @@ the whole set and turns a bad value into one line that names the flag and the va
 from __future__ import annotations
 
 import ipaddress
+import os
 from pathlib import Path
 from typing import Annotated, Literal
 
@@ -33,10 +34,18 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix=ENV_PREFIX, frozen=True)
 
-    source: str = Field("sim", description="source URL (README: Sources)")
-    mode: Mode = Field("auto", description="estimator mode; auto: from the sensors the source has")
+    source: Annotated[tuple[str, ...], NoDecode] = Field(
+        ("sim",), description="a device: NAME=URL, or a bare source URL for the device named default (README: "
+        "Sources); repeat for several devices (the environment variable: separated by white space)")
+    config: Path | None = Field(None, description="a rig file (TOML): the devices, each with its own mode, params "
+                                "and calibration, and settings of the server (README: Several devices)")
+    mode: Mode = Field("auto", description="estimator mode of every device (a rig file may set each its own); "
+                       "auto: from the sensors the source has")
     params: Path | None = Field(None, description="estimator parameters: a JSON or TOML file of FusionParams names "
                                 "and values (none: the documented set)")
+    publish_hz: float = Field(250.0, gt=0.0, le=1000.0,
+                              description="Hz, the most estimates a second each device publishes (the samples "
+                              "that arrive in between are stepped together, each at its own dt)")
     host: str = Field("127.0.0.1", description="address to listen on (loopback unless told otherwise)")
     port: int = Field(8000, ge=0, le=65535, description="TCP port; 0 picks a free one")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(
@@ -73,6 +82,13 @@ class Settings(BaseSettings):
     max_connections: int = Field(256, ge=1, description="open connections at most; more are answered 503 and closed")
     max_streams: int = Field(128, ge=1, description="open /stream connections at most (503 beyond)")
 
+    @field_validator("source", mode="before")
+    @classmethod
+    def _sources(cls, value):
+        """"a=URL b=URL" (the environment: white space between) or ["a=URL", ...] (repeated flags)."""
+        items = value.split() if isinstance(value, str) else [str(item).strip() for item in value]
+        return tuple(item for item in items if item)
+
     @field_validator("allow_host", "cors", mode="before")
     @classmethod
     def _comma_separated(cls, value):
@@ -95,10 +111,14 @@ class Settings(BaseSettings):
         return is_loopback(self.host)
 
     @classmethod
-    def resolve(cls, **flags) -> Settings:
-        """Flags (None: not given) over ``IMUTRACK_*`` over defaults; ConfigError in one line if invalid."""
+    def resolve(cls, rig: dict | None = None, **flags) -> Settings:
+        """Flags (None: not given) over ``IMUTRACK_*`` over ``rig`` (the [server] table of a rig file,
+        already validated: service.rig) over defaults; ConfigError in one line if invalid."""
+        environment = {name.upper() for name in os.environ}
+        values = {name: value for name, value in (rig or {}).items() if f"{ENV_PREFIX}{name.upper()}" not in environment}
+        values.update((name, value) for name, value in flags.items() if value is not None)
         try:
-            return cls(**{name: value for name, value in flags.items() if value is not None})
+            return cls(**values)
         except ValidationError as exc:
             problems = []
             for error in exc.errors():

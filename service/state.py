@@ -1,7 +1,10 @@
-"""The published orientation: computed once per update, read by every request.
+"""The published orientation: one state per estimator update, each of its documents rendered once.
 
-``OrientationState.render`` turns the estimator's output into the JSON document that
-``GET /orientation`` returns, as bytes, so a request only hands over a reference.
+The tracker publishes an ``OrientationState`` per chunk of samples (at most ``publish_hz`` a
+second per device): numbers only. ``document(frame, continuous)`` renders the JSON document
+that ``GET /orientation`` returns, as bytes, on first use, and keeps it: every later request,
+stream and WebSocket that wants the same variant of the same state gets the same bytes. So a
+document is rendered at most once per update per variant, and only if someone reads it.
 Its model, for the OpenAPI document and the tests, is service.api.models.OrientationModel.
 
 Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
@@ -10,62 +13,105 @@ Document (all angles in degrees, quaternion scalar first, sensor-to-earth):
      "quaternion": {"w": .., "x": .., "y": .., "z": ..},
      "euler_deg": {"roll": .., "pitch": .., "yaw": ..,
                    "convention": "ZYX intrinsic (yaw, pitch, roll)"},
+     "earth_frame": "ENU",              # ENU (default), NED or NWU: q_F = c_F * q_ENU (orientation.frames)
      "frame": "ENU", "mode": "marg", "absolute": "...",   # reference frame; what is absolute
-     "source": "sim", "samples": 2469, "rate_hz": 200.0,
+     "device": "default", "source": "sim", "samples": 2469, "rate_hz": 200.0,
      "diagnostics": {"gyro_bias_rad_s": [..], "gyro_bias_sigma_rad_s": [..],
                      "rest": false, "mag_disturbed": false, "acc_rejected": false}}
+
+The variants: ``frame`` (the earth frame, orientation.frames.EARTH_FRAMES; the Euler angles are
+those of the quaternion in that frame) and ``continuous`` (the quaternion's sign chosen so
+that it lies on the previous state's hemisphere: no sign flips from one document to the
+next; otherwise the sign is the estimator's own).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+import math
 
-import numpy as np
-
-from imutrack.orientation import quaternion as quat
+from imutrack.orientation.frames import EARTH_FRAMES, euler, from_enu
 from imutrack.orientation.fusion import Diagnostics
 
-__all__ = ["EULER_CONVENTION", "OrientationState"]
+__all__ = ["EARTH_FRAMES", "EULER_CONVENTION", "OrientationState", "frame_name"]
 
 EULER_CONVENTION = "ZYX intrinsic (yaw, pitch, roll)"
+_DEG = 180.0 / math.pi
 
 
-@dataclass(frozen=True, slots=True)
+def frame_name(reference: str, earth_frame: str) -> str:
+    """What a quaternion maps into, in ``earth_frame``: the estimator's name of its reference frame
+    (``"ENU"``, ``"ENU tilt, heading from start"``, ``"start"``, ``"tare"``) with ENU replaced by the
+    earth frame, or the earth frame's axes named after a reference that is not ENU."""
+    if earth_frame == "ENU":
+        return reference
+    if "ENU" in reference:
+        return reference.replace("ENU", earth_frame)
+    return f"{reference} ({earth_frame} axes)"
+
+
 class OrientationState:
-    """One published estimate and the bytes of its JSON document."""
+    """One published estimate: t (s, source clock), q as estimated and q_continuous (the same rotation,
+    sign continuous with the previous state), the rest of the document, and its rendered variants."""
 
-    t: float
-    q: tuple[float, float, float, float]
-    samples: int
-    json_bytes: bytes
+    __slots__ = ("t", "q", "q_continuous", "samples", "mode", "_fields", "_documents")
 
-    @classmethod
-    def render(
-        cls,
+    def __init__(
+        self,
         t: float,
         q: tuple[float, float, float, float],
+        q_continuous: tuple[float, float, float, float],
         *,
         mode: str,
         frame: str,
         absolute: str,
+        device: str,
         source: str,
         samples: int,
         rate_hz: float | None,
         diagnostics: Diagnostics,
-    ) -> OrientationState:
-        """Build the document of one estimate; ``diagnostics`` as FusionFilter.diagnostics() gives them."""
+    ) -> None:
+        """``diagnostics`` as FusionFilter.diagnostics() gives them; ``frame``: the estimator's
+        reference_frame (in ENU terms)."""
+        self.t = t
+        self.q = q
+        self.q_continuous = q_continuous
+        self.samples = samples
+        self.mode = mode
+        self._fields = (frame, absolute, device, source, rate_hz, diagnostics)
+        self._documents: dict[tuple[str, bool], bytes] = {}
+
+    @property
+    def json_bytes(self) -> bytes:
+        """The default document: ENU, the estimator's sign."""
+        return self.document()
+
+    def document(self, frame: str = "ENU", continuous: bool = False) -> bytes:
+        """The document in earth ``frame`` (EARTH_FRAMES), sign continuous or not: rendered on the first
+        call, the same bytes on every later one."""
+        key = (frame, continuous)
+        rendered = self._documents.get(key)
+        if rendered is None:
+            rendered = self._documents[key] = self._render(frame, continuous)
+        return rendered
+
+    def _render(self, earth_frame: str, continuous: bool) -> bytes:
+        reference, absolute, device, source, rate_hz, diagnostics = self._fields
+        q = from_enu(self.q_continuous if continuous else self.q, earth_frame)
         w, x, y, z = q
-        yaw, pitch, roll = np.degrees(quat.to_euler_zyx(q)).tolist()
+        yaw, pitch, roll = euler(q, "ZYX")
         document = {
-            "t": t,
+            "t": self.t,
             "quaternion": {"w": w, "x": x, "y": y, "z": z},
-            "euler_deg": {"roll": roll, "pitch": pitch, "yaw": yaw, "convention": EULER_CONVENTION},
-            "frame": frame,
-            "mode": mode,
+            "euler_deg": {"roll": roll * _DEG, "pitch": pitch * _DEG, "yaw": yaw * _DEG,
+                          "convention": EULER_CONVENTION},
+            "earth_frame": earth_frame,
+            "frame": frame_name(reference, earth_frame),
+            "mode": self.mode,
             "absolute": absolute,
+            "device": device,
             "source": source,
-            "samples": samples,
+            "samples": self.samples,
             "rate_hz": None if rate_hz is None else round(rate_hz, 3),
             "diagnostics": {
                 "gyro_bias_rad_s": list(diagnostics["bias"]),
@@ -75,4 +121,4 @@ class OrientationState:
                 "acc_rejected": diagnostics["acc_rejected"],
             },
         }
-        return cls(t, q, samples, json.dumps(document, allow_nan=False).encode())
+        return json.dumps(document, allow_nan=False).encode()

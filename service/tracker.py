@@ -1,12 +1,16 @@
-"""The running tracker: one source -> bounded buffer -> estimator -> published state.
+"""The running tracker of one device: its source -> bounded buffer -> estimator -> published state.
 
-Two threads: the source's reader (``Source.run``) puts samples into a SampleBuffer;
+Two threads per device: the source's reader (``Source.run``) puts samples into a SampleBuffer;
 the estimator thread drains it, turns timestamps into steps with a StepClock
 (invalid, repeated and backward times are dropped; gaps longer than the estimator's
 ``max_dt`` and clock jumps are not integrated; each is counted by its kind of
-orientation.timebase.FAULTS), steps the estimator, and publishes
-one OrientationState per drained batch. HTTP handlers only read the latest
-published state and the counters published with it.
+orientation.timebase.FAULTS), steps the estimator over the whole chunk at once
+(FusionFilter.step_chunk: the compiled loop), and publishes one OrientationState per
+chunk, at most ``publish_hz`` a second: samples that arrive in between wait in the buffer
+and form the next chunk. HTTP handlers only read the latest published state and the
+counters published with it; a state renders each of its documents once, on first use
+(service.state). Devices share nothing, so one failing, reconnecting or slow device never
+holds up another (service.devices).
 
 The estimator itself skips and counts unusable readings (NaN, infinite, implausibly
 large, zero, gravity-free). Should it still fail on a sample, the failure is
@@ -18,9 +22,11 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 from imutrack.drivers.source import Source
+from imutrack.orientation.frames import continuous_sign
 from imutrack.orientation.fusion import Diagnostics
 from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
@@ -48,7 +54,7 @@ class Estimator(Protocol):
     @property
     def params(self) -> EstimatorParams: ...
 
-    def step(self, sample: Sample, dt: float) -> None: ...
+    def step_chunk(self, samples: Sequence[Sample], dt: Sequence[float]) -> None: ...
 
     @property
     def q(self) -> tuple[float, float, float, float]: ...
@@ -72,19 +78,21 @@ class Estimator(Protocol):
 
 
 class Tracker:
-    """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
+    """Runs a device's source and estimator; ``state`` is the latest estimate, ``health()`` the counters."""
 
-    #: s, the shortest time between two batches of the estimator thread, so at most 1000 states are
-    #: rendered and published a second: above 1 kHz the samples of a millisecond are stepped together
-    #: (each still at its own dt) and published once. Below that every sample is published on arrival.
-    MIN_BATCH_S = 0.001
-
-    def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
-                 stale_after_s: float = DEFAULTS.stale_after_s) -> None:
-        """buffer_capacity: samples queued for the estimator; stale_after_s: a source that has
-        delivered nothing for this long (s) is reported as not live (service.settings)."""
+    def __init__(self, source: Source, estimator: Estimator, *, name: str = "default",
+                 buffer_capacity: int = DEFAULTS.buffer_capacity, stale_after_s: float = DEFAULTS.stale_after_s,
+                 publish_hz: float = DEFAULTS.publish_hz) -> None:
+        """name: the device's name (service.devices); buffer_capacity: samples queued for the
+        estimator; stale_after_s: a source that has delivered nothing for this long (s) is reported
+        as not live; publish_hz: the most states published a second (service.settings)."""
+        self.name = name
+        self.publish_hz = publish_hz
         self.source = source
         self.estimator = estimator
+        #: s, the shortest time between two chunks of the estimator thread (1 / publish_hz): samples
+        #: arriving faster are stepped together, each still at its own dt, and published once.
+        self.min_chunk_s = 1.0 / publish_hz
         self.buffer = SampleBuffer(buffer_capacity)
         self.stale_after_s = stale_after_s
         rate = source.nominal_rate_hz
@@ -100,6 +108,9 @@ class Tracker:
         self._estimator_counts: dict[str, int] = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
+        self._last_q: tuple[float, float, float, float] | None = None  # of the last state, sign continuous
+        #: Called (no arguments, in the estimator's thread) after each state is published.
+        self._listeners: tuple[Callable[[], None], ...] = ()
         self._stop_reading = threading.Event()
         self._reader_done = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -114,11 +125,15 @@ class Tracker:
         self._stop_reading.clear()
         self._reader_done.clear()
         self._threads = [
-            threading.Thread(target=self._read, name=f"imutrack-source-{self.source.kind}", daemon=True),
-            threading.Thread(target=self._estimate, name="imutrack-estimator", daemon=True),
+            threading.Thread(target=self._read, name=f"imutrack-source-{self.name}", daemon=True),
+            threading.Thread(target=self._estimate, name=f"imutrack-estimator-{self.name}", daemon=True),
         ]
         for thread in self._threads:
             thread.start()
+
+    def stop_reading(self) -> None:
+        """Ask the source to stop (returns at once; ``stop`` waits)."""
+        self._stop_reading.set()
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop reading; the estimator processes every sample already accepted, then stops too."""
@@ -142,7 +157,7 @@ class Tracker:
             self._reader_done.set()
 
     def _estimate(self) -> None:
-        clock, period = time.monotonic, self.MIN_BATCH_S
+        clock, period = time.monotonic, self.min_chunk_s
         while True:
             reader_done = self._reader_done.is_set()
             samples = self.buffer.drain(timeout=0.05)
@@ -174,21 +189,31 @@ class Tracker:
             if self._last_sample is not None:
                 self._publish(self._last_sample)
 
+    def add_listener(self, listener: Callable[[], None]) -> None:
+        """Call ``listener()`` after each published state (in the estimator's thread: keep it short,
+        e.g. ``loop.call_soon_threadsafe``)."""
+        self._listeners = (*self._listeners, listener)
+
+    def remove_listener(self, listener: Callable[[], None]) -> None:
+        self._listeners = tuple(known for known in self._listeners if known is not listener)
+
     def _process(self, samples: list[Sample]) -> None:
         step = self.clock.step
-        estimator = self.estimator
         add_field = self.coverage.add
-        last = None
+        kept: list[Sample] = []
+        intervals: list[float] = []
         for sample in samples:
             dt = step(sample.t)
             if dt is None:
                 continue
-            estimator.step(sample, dt)
+            kept.append(sample)
+            intervals.append(dt)
             add_field(sample.mag)
-            self.integrated += 1
-            last = sample
-        if last is None:
+        if not kept:
             return
+        self.estimator.step_chunk(kept, intervals)
+        self.integrated += len(kept)
+        last = kept[-1]
         self._last_sample_monotonic = time.monotonic()
         self._last_sample = last
         self._publish(last)
@@ -202,17 +227,22 @@ class Tracker:
         period = self.clock.period
         diagnostics = estimator.diagnostics()
         self._estimator_counts = diagnostics["counts"]
-        self.state = OrientationState.render(
+        self._last_q = q_continuous = continuous_sign(q, self._last_q)
+        self.state = OrientationState(
             last.t,
             q,
+            q_continuous,
             mode=estimator.mode,
             frame=estimator.reference_frame,
             absolute=estimator.frame,
+            device=self.name,
             source=self.source.kind,
             samples=self.integrated,
             rate_hz=1.0 / period if period and math.isfinite(period) else None,
             diagnostics=diagnostics,
         )
+        for listener in self._listeners:
+            listener()
 
     # -- reporting -----------------------------------------------------------------
 
@@ -238,6 +268,7 @@ class Tracker:
             "time_fault": time_faults["invalid"] + time_faults["repeat"] + time_faults["backward"],
         }
         return {
+            "device": self.name,
             "status": "ok" if live else "degraded",
             "live": live,
             "source": {"kind": self.source.kind, "name": self.source.name, **source_status},

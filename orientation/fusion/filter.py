@@ -1,17 +1,23 @@
-"""FusionFilter: the streaming estimator (plain Python floats, one sample per call).
+"""FusionFilter: the streaming estimator (plain Python floats, one sample per call, or a chunk compiled).
 
 Each ``step`` runs ``step.step`` (the same code the batch kernel compiles) on a list of
-floats; no numpy is used per sample. See step.py for the equations.
+floats; no numpy is used per sample. ``step_chunk`` runs whatever samples have arrived
+through the compiled loop (step.run_chunk) on the same state, with the same numbers as
+``step`` called for each in turn: the live service's path. See step.py for the equations.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TypedDict
+
+import numpy as np
 
 from . import step as _step
 from .coefficients import coefficients
-from .layout import DIAG, STATE, S
+from .kernel import chunk_ready, run_chunk
+from .layout import CHUNK, DIAG, STATE, S
 from .modes import FRAMES, mode_flags, resolved_mode
 from .params import FusionParams
 from .scalar import qmul
@@ -43,6 +49,7 @@ class Diagnostics(TypedDict):
     counts: dict[str, int]
 
 _NAN = float("nan")
+_NO_READING = (_NAN, _NAN, _NAN)
 _IDENTITY = (1.0, 0.0, 0.0, 0.0)
 _REFERENCE_FRAMES = {"gyro": "start", "imu": "ENU tilt, heading from start", "marg": "ENU"}
 
@@ -128,6 +135,24 @@ class FusionFilter:
         else:
             mx, my, mz = m[0], m[1], m[2]
         _step.step(self._s, self._c, g[0], g[1], g[2], ax, ay, az, mx, my, mz, float(dt))
+
+    def step_chunk(self, samples: Sequence, dt: Sequence[float]) -> None:
+        """Process ``samples`` (Samples, oldest first), sample k's interval ``dt[k]`` seconds, in one
+        call of the compiled loop: the same state and numbers as ``step(samples[k], dt[k])`` for each
+        k in turn, at a fraction of the cost. Until the compiled loop is loaded (kernel.chunk_ready,
+        which this call starts), and without numba, each sample is stepped in plain Python."""
+        if len(samples) != len(dt):
+            raise ValueError(f"{len(samples)} samples but {len(dt)} intervals")
+        if not chunk_ready():
+            for sample, interval in zip(samples, dt):
+                self.step(sample, interval)
+            return
+        flat: list[float] = []
+        extend = flat.extend
+        for sample, interval in zip(samples, dt):
+            extend((interval, *sample.gyr, *(sample.acc or _NO_READING), *(sample.mag or _NO_READING)))
+        rows = np.array(flat, dtype=np.float64).reshape(len(samples), CHUNK.size)
+        self._s, self._c = run_chunk(self._s, self._c, rows)
 
     @property
     def q(self) -> tuple[float, float, float, float]:

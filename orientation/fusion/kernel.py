@@ -2,17 +2,60 @@
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 
 from .. import _jit
 from . import step as _step
 from .coefficients import coefficients
-from .layout import GIVEN, RECORD, STATE, C
+from .layout import CHUNK, COEF, GIVEN, RECORD, STATE, C
 
-__all__ = ["run_batch", "run_online", "COMPILED"]
+__all__ = ["run_batch", "run_chunk", "run_online", "chunk_ready", "COMPILED"]
 
 _run_compiled = _jit.njit(_step.run)
+_run_chunk_compiled = _jit.njit(_step.run_chunk)
 COMPILED = _run_compiled is not None
+
+
+_chunk_loaded = threading.Event()
+_chunk_loading = threading.Lock()
+
+
+def _load_chunk_kernel() -> None:
+    try:  # the signature of every live call: C-contiguous float64 state, coefficients and rows
+        _run_chunk_compiled(np.zeros(STATE.size), np.zeros(COEF.size), np.zeros((0, CHUNK.size)))
+    finally:
+        _chunk_loaded.set()
+
+
+def chunk_ready(wait: bool = False) -> bool:
+    """Whether the compiled chunk loop runs without waiting. The first call starts loading it (from
+    the on-disk kernel cache: well under a second; compiling it afresh: 10 to 20 s) in a thread of
+    its own, so a live service is never held up by the compiler: until it is ready,
+    FusionFilter.step_chunk steps in plain Python (the same numbers). ``wait``: block until ready.
+    Without numba: True (the plain-Python loop is all there is)."""
+    if not COMPILED:
+        return True
+    if _chunk_loading.acquire(blocking=False):
+        threading.Thread(target=_load_chunk_kernel, name="imutrack-compile-chunk", daemon=True).start()
+    if wait:
+        _chunk_loaded.wait()
+    return _chunk_loaded.is_set()
+
+
+def run_chunk(s: list[float], c: list[float], rows: np.ndarray) -> tuple[list[float], list[float]]:
+    """Step the state ``s`` (a list, as FusionFilter keeps it) with coefficients ``c`` through
+    ``rows`` (N, len(layout.CHUNK)) in the compiled loop (step.run_chunk); the new (s, c) as lists.
+    Without numba, step.run_chunk runs on the lists themselves (rows as a list of lists). The
+    compiled loop is loaded on the first call if ``chunk_ready`` has not loaded it yet."""
+    if not COMPILED:
+        _step.run_chunk(s, c, _Rows(rows))
+        return s, c
+    s_array = np.array(s)
+    c_array = np.array(c)  # a correction may refresh the coefficients (step.correct)
+    _run_chunk_compiled(s_array, c_array, rows)
+    return s_array.tolist(), c_array.tolist()
 
 
 def _run_python(s, c, t, gyr, acc, mag, given, q_out, bias_out, sigma_out, flags_out, record):
@@ -34,7 +77,7 @@ class _Rows:
     """A 2-D array as a list of lists with numpy-style [k, j] indexing and ``shape``."""
 
     def __init__(self, array):
-        self.shape = array.shape
+        self.shape = np.shape(array)
         self.rows = array.tolist()
 
     def __getitem__(self, index):

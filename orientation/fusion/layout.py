@@ -20,7 +20,8 @@ from __future__ import annotations
 from collections import namedtuple
 from typing import Protocol, cast
 
-__all__ = ["Layout", "STATE", "COEF", "RECORD", "GIVEN", "S", "C", "R", "G", "COUNTERS", "DIAG", "SYM3", "lowpass"]
+__all__ = ["Layout", "STATE", "COEF", "RECORD", "GIVEN", "CHUNK", "S", "C", "R", "G", "K", "COUNTERS", "DIAG", "SYM3",
+           "lowpass"]
 
 XYZ = ("x", "y", "z")
 WXYZ = ("w", "x", "y", "z")
@@ -230,11 +231,20 @@ GIVEN = Layout("GivenOffsets", (
     ("qa", WXYZ, "q_a to use (with c[given_inclination])"),
 ))
 
+#: One row of a chunk of live samples (FusionFilter.step_chunk, step.run_chunk), one row per sample.
+CHUNK = Layout("ChunkOffsets", (
+    ("dt", (), "s, the interval ending at this sample (0: initialisation only)"),
+    ("gyr", XYZ, "angular rate, rad/s, sensor frame"),
+    ("acc", XYZ, "specific force, m/s^2, sensor frame (NaN: no reading)"),
+    ("mag", XYZ, "magnetic flux density, uT, sensor frame (NaN: no reading)"),
+))
+
 #: Offsets of the state fields (``s[S.qg]`` is q_g's w) and of the coefficients.
 S = STATE.offsets
 C = COEF.offsets
 R = RECORD.offsets
 G = GIVEN.offsets
+K = CHUNK.offsets
 
 #: State fields that count events (``FusionFilter.diagnostics()["counts"]``).
 COUNTERS = tuple(name for name in STATE.meaning if name.startswith("n_"))

@@ -35,10 +35,10 @@ from .._jit import jitable
 from ..integrate import exp_step
 from . import bias, heading, inclination, magnetic, rest
 from .coefficients import DT_TOLERANCE, refresh
-from .layout import COUNTERS, DIAG, STATE, C, G, R, S
+from .layout import COUNTERS, DIAG, STATE, C, G, K, R, S
 from .scalar import GYR_LIMIT, plausible3, qmul, store_unit_q
 
-__all__ = ["step", "output", "init_state", "counts", "run", "correct"]
+__all__ = ["step", "output", "init_state", "counts", "run", "run_chunk", "correct"]
 
 
 def counts(s) -> dict:
@@ -181,6 +181,16 @@ def step(s, c, gx, gy, gz, ax, ay, az, mx, my, mz, dt):
         s[S.block_time] += dt
         if s[S.block_time] >= c[C.correction_interval] - 0.5 * dt:
             correct(s, c)
+
+
+@jitable
+def run_chunk(s, c, rows):
+    """The live loop: step through rows k of ``rows`` (N, len(CHUNK)): dt (s), gyr (rad/s), acc
+    (m/s^2), mag (uT), NaN = missing (layout.CHUNK); only the state s is written."""
+    for k in range(rows.shape[0]):
+        step(s, c, rows[k, K.gyr], rows[k, K.gyr + 1], rows[k, K.gyr + 2],
+             rows[k, K.acc], rows[k, K.acc + 1], rows[k, K.acc + 2],
+             rows[k, K.mag], rows[k, K.mag + 1], rows[k, K.mag + 2], rows[k, K.dt])
 
 
 @jitable

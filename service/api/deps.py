@@ -1,28 +1,56 @@
-"""What routes depend on, through ``Depends``: the running tracker, its source, the settings, the streams.
+"""What routes depend on, through ``Depends``: the devices, a device's tracker, the settings, the streams.
 
-``create_app`` puts the tracker and the settings on ``app.state``; these read them back.
+``create_app`` puts the devices and the settings on ``app.state``; these read them back. A
+route under ``/devices/{name}/`` is about the device of that name (404 ``unknown_device``,
+naming the known ones, for another name); the same route without the prefix is about the
+first device.
 They are ``async`` because they never block: FastAPI runs a plain ``def`` dependency in its
 thread pool, which would cost every request (``/orientation`` included) a thread hop.
 """
 
 from __future__ import annotations
 
-from typing import Annotated, cast
+from typing import Annotated
 
-from fastapi import Depends, Request
+from fastapi import Depends, Path, Request
 
-from imutrack.drivers.source import PushSource
-
+from ..devices import Devices, UnknownDeviceError
+from ..relative import RelativeDocuments
 from ..settings import Settings
 from ..tracker import Tracker
 from .errors import ApiError
 from .streams import Streams
 
-__all__ = ["PushSourceDep", "SettingsDep", "StreamsDep", "TrackerDep", "require_json"]
+__all__ = ["DevicesDep", "RelativeDep", "SettingsDep", "StreamsDep", "TrackerDep", "device_path", "find_device",
+           "require_json"]
+
+
+def find_device(devices: Devices, name: str) -> Tracker:
+    """The device ``name``; ApiError 404 ``unknown_device`` naming the known ones (detail: their names)."""
+    try:
+        return devices.get(name)
+    except UnknownDeviceError as exc:
+        raise ApiError(404, "unknown_device", str(exc), {"devices": list(exc.known)}) from None
+
+
+async def device_path(name: str = Path(description="the device's name (GET /devices lists them)")) -> str:
+    """The ``{name}`` of a ``/devices/{name}/...`` route (documents the parameter)."""
+    return name
 
 
 async def get_tracker(request: Request) -> Tracker:
-    return request.app.state.tracker
+    """The device of the path's ``{name}``, or the first device for a route without one."""
+    devices = request.app.state.devices
+    name = request.path_params.get("name")
+    return devices.first if name is None else find_device(devices, name)
+
+
+async def get_devices(request: Request) -> Devices:
+    return request.app.state.devices
+
+
+async def get_relative(request: Request) -> RelativeDocuments:
+    return request.app.state.relative
 
 
 async def get_settings(request: Request) -> Settings:
@@ -35,16 +63,10 @@ async def get_streams(request: Request) -> Streams:
 
 
 TrackerDep = Annotated[Tracker, Depends(get_tracker)]
+DevicesDep = Annotated[Devices, Depends(get_devices)]
+RelativeDep = Annotated[RelativeDocuments, Depends(get_relative)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StreamsDep = Annotated[Streams, Depends(get_streams)]
-
-
-async def get_push_source(tracker: TrackerDep) -> PushSource:
-    """The running source; the push router is mounted only when it is a PushSource."""
-    return cast(PushSource, tracker.source)
-
-
-PushSourceDep = Annotated[PushSource, Depends(get_push_source)]
 
 
 async def require_json(request: Request) -> None:

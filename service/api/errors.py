@@ -4,7 +4,7 @@ Every response with a status of 400 or more has the body
 
     {"error": "<machine code>", "message": "<one line for a human>", "detail": <JSON or null>}
 
-``error`` is stable and meant for programs (``no_estimate``, ``bad_body``, ``queue_full``,
+``error`` is stable and meant for programs (``no_estimate``, ``unknown_device``, ``bad_body``, ``queue_full``,
 ``too_large``, ``invalid_request``, ``not_found``, ``method_not_allowed``,
 ``unsupported_media_type``, ``internal_error``; from service.guard ``bad_host``,
 ``unauthorized``, ``cross_origin``; from service.server ``headers_too_large``,
@@ -77,6 +77,10 @@ _STATUS_OF = (
 )
 
 
+#: A path under one device's prefix, as the routes declare it (/devices/{name}/...).
+_DEVICE_PREFIX = re.compile(r"^/devices/[^/]+/")
+
+
 def _snake(name: str) -> str:
     """SourceUrlError -> source_url_error; Not Found -> not_found."""
     return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).replace(" ", "_").replace("-", "_").lower()
@@ -99,7 +103,10 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResp
     phrase = HTTPStatus(exc.status_code).phrase
     headers = dict(exc.headers or {})
     if exc.status_code == 405:  # Starlette's names the first route of the path only; app.state.allow all
-        headers["Allow"] = getattr(request.app.state, "allow", {}).get(request.url.path, headers.get("Allow", ""))
+        allow = getattr(request.app.state, "allow", {})
+        path = request.url.path
+        known = allow.get(path) or allow.get(_DEVICE_PREFIX.sub("/devices/{name}/", path, count=1))
+        headers["Allow"] = known or headers.get("Allow", "")
     if isinstance(exc.detail, str) and exc.detail != phrase:
         message = exc.detail
     else:  # Starlette's own 404, 405, ...: say which request

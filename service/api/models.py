@@ -14,9 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..state import EULER_CONVENTION
 
-__all__ = ["CalibrationModel",
+__all__ = ["CalibrationModel", "DeviceModel", "DevicesModel",
            "DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
-           "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
+           "QuaternionModel", "RelativeModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
 
 
 class _Closed(BaseModel):
@@ -54,11 +54,15 @@ class OrientationModel(_Closed):
     t: float = Field(description="time of the last sample, s, on the source's clock")
     quaternion: QuaternionModel
     euler_deg: EulerModel
+    earth_frame: Literal["ENU", "NED", "NWU"] = Field(
+        description="the earth frame asked for (?frame=): q_F = c_F * q_ENU; the Euler angles are q_F's")
     frame: str = Field(description="what the quaternion maps into: ENU (x east, y north, z up) in marg mode; "
                        "'ENU tilt, heading from start' (imu), 'start' (gyro), "
-                       "'tare' or '..., heading tared' after a tare")
+                       "'tare' or '..., heading tared' after a tare; ENU replaced by the earth frame asked for "
+                       "(or '(NED axes)' added)")
     mode: str = Field(description="estimator mode: gyro, imu or marg")
     absolute: str = Field(description="what the mode makes absolute")
+    device: str = Field(description="the device's name (GET /devices)")
     source: str = Field(description="source kind")
     samples: int = Field(description="samples integrated so far")
     rate_hz: float | None = Field(description="measured sample rate, Hz")
@@ -154,6 +158,7 @@ class CalibrationDocumentModel(_Closed):
 
 
 class HealthModel(_Closed):
+    device: str = Field(description="the device's name (GET /devices)")
     status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
     live: bool = Field(description="the source is live and delivered a sample recently")
     source: SourceHealthModel
@@ -173,3 +178,58 @@ class PushResultModel(_Closed):
     rejected: int = Field(description="bad entries skipped")
     ignored: int = Field(description="entries of sensors not used")
     reason: str | None = Field(description="why the first bad entry was rejected, if one was")
+
+
+class DeviceSourceModel(_Closed):
+    kind: str = Field(description="source kind, e.g. serial, sim, sensorserver")
+    name: str = Field(description="the source's identity, e.g. the URL it was opened from")
+
+
+class DeviceModel(_Closed):
+    name: str = Field(description="the device's name: its endpoints are under /devices/NAME/")
+    source: DeviceSourceModel
+    mode: str = Field(description="estimator mode: gyro, imu or marg (auto: as resolved so far)")
+    live: bool = Field(description="the source is live and delivered a sample recently")
+    status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
+    samples: int = Field(description="samples the estimator stepped")
+    error: str | None = Field(description="the source's or the estimator's last failure")
+
+
+class DevicesModel(_Closed):
+    """GET /devices."""
+
+    default: str = Field(description="the device the single-device endpoints (/orientation, ...) mean: the first")
+    devices: list[DeviceModel]
+
+
+class RelativeEulerModel(_Closed):
+    sequence: str = Field(description="the sequence: intrinsic in upper case (XYZ), extrinsic in lower case (xyz)")
+    angles: list[float] = Field(min_length=3, max_length=3, description="deg, in the order of the sequence")
+    convention: str = Field(description="the sequence in words")
+
+
+class RelativeTimesModel(_Closed):
+    from_: float = Field(alias="from", description="s, the last sample of from, on its source's clock")
+    to: float = Field(description="s, the last sample of to, on its source's clock")
+
+
+class RelativeModesModel(_Closed):
+    from_: str = Field(alias="from", description="estimator mode of from")
+    to: str = Field(description="estimator mode of to")
+
+
+class RelativeModel(_Closed):
+    """GET /relative: q_rel = conj(q_from) * q_to, to's sensor frame in from's (service.relative)."""
+
+    from_: str = Field(alias="from", description="the device whose sensor frame q_rel is in")
+    to: str = Field(description="the device whose orientation q_rel gives")
+    quaternion: QuaternionModel
+    angle_deg: float = Field(description="deg, the angle of q_rel in [0, 180]: a hinge's joint angle")
+    euler_deg: RelativeEulerModel
+    frame: str = Field(description="what q_rel maps into: from's sensor frame")
+    t: RelativeTimesModel
+    modes: RelativeModesModel
+    heading: Literal["absolute", "drifts", "all drifts"] = Field(
+        description="absolute (both marg), drifts (an imu-mode device: the relative heading drifts), "
+        "all drifts (a gyro-mode device)")
+    caveat: str | None = Field(description="what drifts and why, or null (both devices marg)")

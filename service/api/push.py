@@ -16,7 +16,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from imutrack.drivers.source import PushSource
 
-from .deps import PushSourceDep, SettingsDep, require_json
+from .deps import SettingsDep, require_json
 from .errors import ApiError, error_responses
 from .models import PushResultModel
 
@@ -28,6 +28,13 @@ _REFUSED = {"bad_body": 400, "too_large": 413, "queue_full": 503}
 
 def router_for(source: PushSource) -> APIRouter:
     """The push endpoint of ``source``, its request body documented by ``source.body_schema``."""
+
+    async def push(request: Request, settings: SettingsDep) -> dict:
+        """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
+        set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond
+        loopback; a device of a rig also at /devices/NAME/push/sensorlogger)."""
+        return await accept(request, source, settings)
+
     router = APIRouter(tags=["push"])
     router.post(
         "",
@@ -46,9 +53,8 @@ def router_for(source: PushSource) -> APIRouter:
     return router
 
 
-async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict:
-    """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
-    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond loopback)."""
+async def accept(request: Request, source: PushSource, settings) -> dict:
+    """Read the body (bounded), hand it to ``source.accept`` off the event loop, answer its result."""
     limit = settings.push_max_bytes
     body = bytearray()
     async for chunk in request.stream():

@@ -1,9 +1,11 @@
-"""imutrack serve: track a source and serve its orientation over HTTP.
+"""imutrack serve: track one device or several and serve their orientation over HTTP.
 
 Every flag is a setting of service.settings.Settings (``--buffer-capacity`` is
 ``buffer_capacity``, also ``IMUTRACK_BUFFER_CAPACITY``): a flag given wins over the
-environment, the environment over the default; a list setting (``--allow-host``, ``--cors``)
-takes comma-separated values and may be repeated. ``--params FILE`` tunes the estimator.
+environment, the environment over a rig file's [server] table, that over the default; a list
+setting (``--allow-host``, ``--cors``) takes comma-separated values and may be repeated.
+``--params FILE`` tunes the estimator. The devices: ``--source NAME=URL`` (repeatable; a bare
+URL is the device ``default``) or ``--config rig.toml`` (service.rig), not both.
 
 Beyond loopback (``--host 0.0.0.0``) without ``--token`` a token is generated; the URL printed
 carries it (``?token=``), as Jupyter's does.
@@ -17,11 +19,11 @@ import signal
 import socket
 import typing
 
-from imutrack.drivers import open_source
-from imutrack.errors import ImutrackError
-from imutrack.orientation.fusion import FusionFilter
+from imutrack.errors import ImutrackError, UsageError
 
+from ..devices import DeviceSpec, Devices, parse_source_flag
 from ..params_file import load_params
+from ..rig import load_rig
 from ..settings import DEFAULTS, ENV_PREFIX, Settings, flag
 from .common import log_warnings
 
@@ -31,9 +33,10 @@ __all__ = ["add_parser"]
 def add_parser(commands) -> None:
     serve = commands.add_parser(
         "serve",
-        help="track a source and serve its orientation over HTTP",
-        description="Track a source and serve its orientation over HTTP. Each flag may also be given as the "
-        f"environment variable {ENV_PREFIX}<NAME> (e.g. {ENV_PREFIX}PORT); a flag wins over the environment.",
+        help="track one device or several and serve their orientation over HTTP",
+        description="Track one device or several and serve their orientation over HTTP. Each flag may also be "
+        f"given as the environment variable {ENV_PREFIX}<NAME> (e.g. {ENV_PREFIX}PORT); a flag wins over the "
+        "environment, the environment over a --config rig file's [server] table.",
     )
     for name, field in Settings.model_fields.items():
         choices = typing.get_args(field.annotation) if typing.get_origin(field.annotation) is typing.Literal else None
@@ -46,37 +49,52 @@ def add_parser(commands) -> None:
             flag(name),
             dest=name,
             action="append" if listed else "store",
-            metavar="FILE" if name == "params" else name.rsplit("_", 1)[-1].upper(),
+            metavar=_METAVARS.get(name, name.rsplit("_", 1)[-1].upper()),
             help=f"{what} (default: {shown}; env {ENV_PREFIX}{name.upper()})".replace("%", "%%"),
         )
     serve.set_defaults(run=run)
 
 
+_METAVARS = {"params": "FILE", "config": "FILE", "source": "[NAME=]URL"}
+
+
+def resolve(args: argparse.Namespace) -> tuple[Settings, list[DeviceSpec]]:
+    """The settings (flags over environment over the rig file's [server] over defaults) and the devices."""
+    flags = {name: getattr(args, name) for name in Settings.model_fields}
+    settings = Settings.resolve(**flags)
+    if settings.config is None:
+        specs = [DeviceSpec(name, url, origin=f"--source {text}")
+                 for text in settings.source for name, url in [parse_source_flag(text)]]
+        return settings, specs
+    if "source" in settings.model_fields_set:
+        raise UsageError(f"--source and --config {settings.config} both give devices: give them in one place")
+    rig = load_rig(settings.config)
+    return Settings.resolve(rig=rig.server, **flags), list(rig.devices)
+
+
 def run(args: argparse.Namespace) -> int:
     from ..app import create_app
     from ..server import Server
-    from ..tracker import Tracker
 
     log_warnings()
-    settings = Settings.resolve(**{name: getattr(args, name) for name in Settings.model_fields})
+    settings, specs = resolve(args)
     generated = not settings.loopback_only and settings.token is None
     if generated:  # never open to a network silently
         settings = settings.model_copy(update={"token": secrets.token_urlsafe(24)})
     params = None if settings.params is None else load_params(settings.params)
-    source = open_source(settings.source)
-    estimator = FusionFilter(params, mode=settings.mode)
-    tracker = Tracker(source, estimator, buffer_capacity=settings.buffer_capacity, stale_after_s=settings.stale_after_s)
+    devices = Devices([spec.open(settings, params) for spec in specs])
     # Bind here, so that --port 0 picks a free port and the real one is printed.
     try:
         sock = socket.create_server((settings.host, settings.port))
     except OSError as exc:
         raise ImutrackError(f"cannot listen on {settings.host}:{settings.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
-    server = Server(create_app(tracker, settings), settings)
+    server = Server(create_app(devices, settings), settings)
     shown = f"[{host}]" if ":" in host else host
     query = "" if settings.token is None else f"?token={settings.token}"
-    print(f"imutrack: serving {source.name} on http://{shown}:{port}/{query} "
-          "(GET /, /orientation, /stream, /health, /docs)", flush=True)
+    served = ", ".join(f"{tracker.name} = {tracker.source.name}" for tracker in devices)
+    print(f"imutrack: serving {served} on http://{shown}:{port}/{query} "
+          "(GET /, /orientation, /devices, /relative, /stream, /health, /docs)", flush=True)
     if generated:
         print(f"imutrack: --host {settings.host} reaches beyond this machine: every request needs the token above "
               "(Authorization: Bearer TOKEN or ?token=TOKEN); give --token or IMUTRACK_TOKEN to choose it", flush=True)

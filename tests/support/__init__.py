@@ -124,9 +124,9 @@ def url_problem(url: str) -> str:
 
 
 class FailingFilter(FusionFilter):
-    """A fusion filter that fails unexpectedly (ZeroDivisionError "boom") on the sample at t = 0.02 s."""
+    """A fusion filter that fails unexpectedly (ZeroDivisionError "boom") on a chunk with the sample at t = 0.02 s."""
 
-    def step(self, sample, dt):
-        if sample.t == 0.02:
+    def step_chunk(self, samples, dt):
+        if any(sample.t == 0.02 for sample in samples):
             raise ZeroDivisionError("boom")
-        super().step(sample, dt)
+        super().step_chunk(samples, dt)

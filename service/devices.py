@@ -1,0 +1,154 @@
+"""The named devices of one service: what each is (DeviceSpec) and the running set (Devices).
+
+A device is a source URL with a name and its own estimator settings. ``imutrack serve`` takes
+them from ``--source NAME=URL`` (repeatable; a bare ``--source URL`` is the device named
+``default``) or from a rig file (``--config rig.toml``, service.rig), never both. Names are
+1 to 64 letters, digits, ``_``, ``-`` or ``.``, starting with a letter or digit, so they fit a
+URL path (``/devices/NAME/orientation``); two devices of one name are an error.
+
+Every device is a Tracker of its own: its own source thread, buffer, estimator thread,
+estimator and counters, so one device failing, reconnecting or being slow never holds up
+another. The first device is the one the single-device endpoints (``/orientation``,
+``/stream``, ...) mean.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from urllib.parse import quote
+
+from imutrack.errors import ConfigError, ImutrackError
+from imutrack.orientation.fusion import FusionFilter, FusionParams
+
+from .settings import Settings
+from .tracker import Tracker
+
+__all__ = ["DEFAULT_NAME", "DeviceSpec", "Devices", "UnknownDeviceError", "check_name", "parse_source_flag"]
+
+#: The name of the device a bare ``--source URL`` gives.
+DEFAULT_NAME = "default"
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
+def check_name(name: str, where: str = "a device name") -> str:
+    """``name`` if it is a valid device name; ConfigError otherwise."""
+    if not _NAME.fullmatch(name):
+        raise ConfigError(f"{where}: {name!r} is not a device name (1 to 64 letters, digits, _ - or ., "
+                          "starting with a letter or digit)")
+    return name
+
+
+def parse_source_flag(text: str) -> tuple[str, str]:
+    """``"left=serial:///dev/ttyUSB0"`` -> ("left", "serial:///dev/ttyUSB0"); a bare URL (what precedes
+    its first ``=`` is no device name, e.g. ``serial:///dev/ttyUSB0?baud=9600``, or it has none) ->
+    (DEFAULT_NAME, URL)."""
+    text = text.strip()
+    name, sep, url = text.partition("=")
+    if sep and _NAME.fullmatch(name):
+        if not url.strip():
+            raise ConfigError(f"--source {text}: no source URL after {name}=")
+        return name, url.strip()
+    return DEFAULT_NAME, text
+
+
+@dataclass(frozen=True)
+class DeviceSpec:
+    """One device: its name, source URL, estimator mode and params (None: the service's, --mode and
+    --params), the calibration file its samples are corrected with (None: the URL's own, if any), and
+    where it was given (for errors: ``--source left=...`` or ``rig.toml:12``)."""
+
+    name: str
+    source: str
+    mode: str | None = None
+    params: FusionParams | None = None
+    calibration: Path | None = None
+    origin: str = ""
+
+    @property
+    def url(self) -> str:
+        """The source URL, with ``calibration=FILE`` added when the device has a calibration file."""
+        if self.calibration is None:
+            return self.source
+        joiner = "&" if "?" in self.source else "?"
+        return f"{self.source}{joiner}calibration={quote(str(self.calibration), safe='/')}"
+
+    def open(self, settings: Settings, params: FusionParams | None = None) -> Tracker:
+        """The device's Tracker (not started): its source opened, its estimator built (its own mode and
+        params, else ``settings.mode`` and ``params``); an error names the device and where it was given."""
+        from imutrack.drivers import open_source
+
+        try:
+            source = open_source(self.url)
+        except ImutrackError as exc:
+            raise type(exc)(f"device {self.name} ({self.origin or self.source}): {exc}") from None
+        estimator = FusionFilter(self.params or params, mode=self.mode or settings.mode)
+        return Tracker(source, estimator, name=self.name,
+                       buffer_capacity=settings.buffer_capacity, stale_after_s=settings.stale_after_s,
+                       publish_hz=settings.publish_hz)
+
+
+class UnknownDeviceError(ImutrackError, LookupError):
+    """A device name that is not one of the service's (the HTTP API answers 404 naming the known ones)."""
+
+    def __init__(self, name: str, known: Sequence[str]) -> None:
+        super().__init__(f"no device named {name!r}; the devices are {', '.join(known)}")
+        self.name = name
+        self.known = tuple(known)
+
+
+class Devices:
+    """The running devices of one service, in the order given; the first is the default one."""
+
+    def __init__(self, trackers: Sequence[Tracker]) -> None:
+        if not trackers:
+            raise ConfigError("no devices: give --source URL (or NAME=URL), or devices in a --config rig file")
+        self._by_name: dict[str, Tracker] = {}
+        for tracker in trackers:
+            if tracker.name in self._by_name:
+                raise ConfigError(f"two devices are named {tracker.name!r}: each device needs a name of its own "
+                                  "(--source NAME=URL)")
+            self._by_name[check_name(tracker.name)] = tracker
+        self.first = trackers[0]
+        self.names = tuple(self._by_name)
+
+    @classmethod
+    def of(cls, devices: Devices | Tracker) -> Devices:
+        """``devices`` itself, or one Tracker as the only device."""
+        return devices if isinstance(devices, Devices) else cls([devices])
+
+    def get(self, name: str) -> Tracker:
+        """The device ``name``; UnknownDeviceError naming the known ones."""
+        tracker = self._by_name.get(name)
+        if tracker is None:
+            raise UnknownDeviceError(name, self.names)
+        return tracker
+
+    def __iter__(self) -> Iterator[Tracker]:
+        return iter(self._by_name.values())
+
+    def __len__(self) -> int:
+        return len(self._by_name)
+
+    def start(self) -> None:
+        for tracker in self:
+            tracker.start()
+
+    def stop(self) -> None:
+        """Ask every device to stop, then wait for each (so they stop together, not one after another)."""
+        for tracker in self:
+            tracker.stop_reading()
+        for tracker in self:
+            tracker.stop()
+
+    def summary(self) -> list[dict]:
+        """GET /devices: per device its name, source kind and name, mode, and whether it is live."""
+        listed = []
+        for tracker in self:
+            health = tracker.health()
+            listed.append({"name": tracker.name, "source": {"kind": tracker.source.kind, "name": tracker.source.name},
+                           "mode": health["mode"], "live": health["live"], "status": health["status"],
+                           "samples": health["samples"]["integrated"], "error": health["error"]})
+        return listed
