@@ -80,7 +80,8 @@ def continuous_sign(q, previous) -> tuple[float, float, float, float]:
 
 def _wrap(angle: float) -> float:
     """angle in (-pi, pi]."""
-    return angle - 2.0 * math.pi * math.ceil((angle - math.pi) / (2.0 * math.pi))
+    wrapped = math.remainder(angle, 2.0 * math.pi)  # in [-pi, pi]
+    return wrapped if wrapped > -math.pi else wrapped + 2.0 * math.pi
 
 
 def euler(q, sequence: str) -> tuple[float, float, float]:
@@ -109,7 +110,7 @@ def euler(q, sequence: str) -> tuple[float, float, float]:
     half_sum = math.atan2(b, a)
     half_diff = math.atan2(d, c)
     # first, third: the angles about the extrinsic axes i and k (of the sequence as computed).
-    lock = 1e-14 * (a * a + b * b + c * c + d * d)
+    lock = 1e-24 * (a * a + b * b + c * c + d * d)  # |(a, b)| or |(c, d)| below 1e-12 of |q|
     if a * a + b * b <= lock:  # only third - first = 2 half_diff is defined
         first, third = (0.0, 2.0 * half_diff) if intrinsic else (-2.0 * half_diff, 0.0)
     elif c * c + d * d <= lock:  # only first + third = 2 half_sum is defined

@@ -35,7 +35,8 @@ from fastapi.middleware.cors import CORSMiddleware
 from imutrack.drivers.source import PushSource
 from imutrack.errors import ConfigError
 
-from .api import calibration, control, devices as devices_api, docs, health, orientation, page, push, relative, sockets
+from .api import calibration, control, docs, health, orientation, page, push, relative, sockets
+from .api import devices as devices_api
 from .api.deps import device_path
 from .api.errors import EXCEPTION_HANDLERS, error_responses
 from .api.streams import Streams
@@ -110,8 +111,8 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
             if source.push_path not in push_paths:  # the first device of each push path also has the short one
                 push_paths.add(source.push_path)
                 included.append((push.router_for(source), f"/push/{source.push_path}", changing))
-    for route in reversed(orientation.HOT_ROUTES):  # before every other route: see their docstring
-        app.router.routes.insert(0, route)
+    for hot in reversed(orientation.HOT_ROUTES):  # before every other route: see their docstring
+        app.router.routes.insert(0, hot)
     app.include_router(docs.router)
     app.include_router(sockets.router)
     app.mount(docs.ASSETS, docs.assets())

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+from typing import cast
 
 import uvicorn
 from fastapi import FastAPI
@@ -120,7 +121,7 @@ class BoundedHttpToolsProtocol(HttpToolsProtocol):
             super().data_received(chunk)
             if self._upgraded:  # a WebSocket now: what followed the head is its first frames
                 if data:
-                    self.transport.get_protocol().data_received(data)
+                    cast(asyncio.Protocol, self.transport.get_protocol()).data_received(data)
                 return
             if self.transport.is_closing():
                 return

@@ -115,7 +115,8 @@ class Settings(BaseSettings):
         """Flags (None: not given) over ``IMUTRACK_*`` over ``rig`` (the [server] table of a rig file,
         already validated: service.rig) over defaults; ConfigError in one line if invalid."""
         environment = {name.upper() for name in os.environ}
-        values = {name: value for name, value in (rig or {}).items() if f"{ENV_PREFIX}{name.upper()}" not in environment}
+        values = {name: value for name, value in (rig or {}).items()
+                  if f"{ENV_PREFIX}{name.upper()}" not in environment}
         values.update((name, value) for name, value in flags.items() if value is not None)
         try:
             return cls(**values)

@@ -21,7 +21,7 @@ import asyncio
 import contextlib
 from collections.abc import Callable, Sequence
 
-from fastapi import APIRouter, Query, WebSocket
+from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect
 
 from ..relative import RelativeDocuments
@@ -29,7 +29,8 @@ from ..tracker import Tracker
 from .deps import find_device
 from .errors import ApiError, error_response
 from .orientation import CONTINUOUS_QUERY, FRAME_QUERY, EarthFrame
-from .relative import FROM_QUERY, SEQUENCE_QUERY, TO_QUERY, Sequence as EulerSequence, relative_or_error
+from .relative import FROM_QUERY, SEQUENCE_QUERY, TO_QUERY, relative_or_error
+from .relative import Sequence as EulerSequence
 from .streams import Streams
 
 __all__ = ["router", "serve_documents"]

@@ -5,6 +5,7 @@
     imutrack estimate trial.hdf5 -o est.csv --offline     # acausal: uses future samples too
     imutrack estimate trial.hdf5 --compare --params tuned.toml   # FusionParams from a file
     imutrack estimate session.csv --calibration wt901.toml -o out.csv   # calibrated first (imutrack calibrate)
+    imutrack estimate session.csv -o ned.csv --frame NED --euler        # earth frame NED (or NWU)
 
 The output CSV has '#' metadata lines, then the header ``t_s,qw,qx,qy,qz`` (+ Euler
 angles in degrees, gyro bias in rad/s, flags), one row per input sample; the
@@ -27,6 +28,7 @@ import numpy as np
 
 from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
 from imutrack.orientation import quaternion as quat
+from imutrack.orientation.frames import EARTH_FRAMES, FROM_ENU
 from imutrack.orientation.fusion import MODES, FusionParams, fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
 
@@ -55,6 +57,8 @@ def add_parser(commands) -> None:
     est.add_argument("--calibration", metavar="FILE.toml",
                      help="a calibration file (imutrack calibrate) applied to the log's samples first")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
+    est.add_argument("--frame", default="ENU", choices=EARTH_FRAMES,
+                     help="earth frame of the written quaternion and Euler angles: q_F = c_F * q_ENU (default ENU)")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
     est.add_argument("--flags", action="store_true", help="add rest, mag_disturbed, acc_rejected (0/1)")
@@ -93,6 +97,7 @@ def _reference_mask(recording) -> np.ndarray:
 
 def _write(path: str, recording, q: np.ndarray, result, args) -> None:
     columns = ["t_s", "qw", "qx", "qy", "qz"]
+    q = quat.multiply(FROM_ENU[args.frame], q)  # the earth frame asked for (orientation.frames)
     blocks = [recording.batch.t[:, None], q]
     if args.euler:
         columns += ["yaw_deg", "pitch_deg", "roll_deg"]
@@ -111,6 +116,7 @@ def _write(path: str, recording, q: np.ndarray, result, args) -> None:
         f"# imutrack estimate of {args.log}\n"
         f"# mode: {result.mode}{' (offline)' if args.offline else ''}\n"
         f"# frame: {result.frame}\n"
+        f"# earth frame: {args.frame}{'' if args.frame == 'ENU' else f' (q_{args.frame} = c * q_ENU)'}\n"
         + (f"# params: {args.params}\n" if args.params else "")
         + (f"# calibration: {args.calibration}\n" if args.calibration else "")
         + "# quaternion: (w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees\n"

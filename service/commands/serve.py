@@ -21,7 +21,7 @@ import typing
 
 from imutrack.errors import ImutrackError, UsageError
 
-from ..devices import DeviceSpec, Devices, parse_source_flag
+from ..devices import Devices, DeviceSpec, parse_source_flag
 from ..params_file import load_params
 from ..rig import load_rig
 from ..settings import DEFAULTS, ENV_PREFIX, Settings, flag
