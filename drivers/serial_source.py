@@ -12,7 +12,9 @@ port in its ``run`` thread:
 * Reading: ``read(n)`` with a ``READ_TIMEOUT`` bound, n = the bytes waiting (at least
   1, at most ``READ_SIZE``), so a call returns as soon as data is there and never
   blocks longer than the timeout; ``run`` returns within about that time after
-  ``stop`` is set.
+  ``stop`` is set. Reads are at least ``READ_INTERVAL`` apart: a device that sends
+  faster (a 1 kHz IMU: a line a millisecond) is read a few lines at a time, one
+  wake-up and one parse for them all, at the cost of at most that much latency.
 * Time: samples of protocols with a device clock keep it; the others get host
   arrival times smoothed by ``drivers.timestamps.HostClock``. Either way the times
   pass through a ``TimeGuard``, so the sink never sees a repeated, backward or huge
@@ -88,6 +90,7 @@ class SerialSource(Source):
     kind = "serial"
     READ_TIMEOUT = 0.1  # s, bound of one read call
     READ_SIZE = 4096  # bytes, most read at once
+    READ_INTERVAL = 0.004  # s, the shortest time between two reads (bytes arriving sooner wait for the next)
     BACKOFF_MIN = 0.1  # s, first wait before reopening
     BACKOFF_MAX = 2.0  # s, longest wait between reopen attempts
     LIVE_WINDOW = 2.0  # s without a sample after which the source is not live
@@ -140,9 +143,13 @@ class SerialSource(Source):
                     self._lose(exc)
                     continue
                 if data:
+                    read_at = time.monotonic()
                     if self.raw_sink is not None:
                         self.raw_sink(data)
-                    self._deliver(data, time.monotonic(), sink)
+                    self._deliver(data, read_at, sink)
+                    rest = read_at + self.READ_INTERVAL - time.monotonic()
+                    if rest > 0.0:
+                        time.sleep(rest)
         finally:
             self._close()
 

@@ -75,8 +75,9 @@ async def serve_documents(websocket: WebSocket, trackers: Sequence[Tracker],
             if document is not None and document is not last:
                 last = document
                 await websocket.send_text(document.decode())
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(news.wait(), Streams.STEP_S)
+            wake = loop.call_later(Streams.STEP_S, news.set)  # to notice a stop (cheaper than wait_for)
+            await news.wait()
+            wake.cancel()
         reader.cancel()
         if not gone.is_set():
             with contextlib.suppress(Exception):  # the server is stopping: a clean close if the client is there
