@@ -1,13 +1,12 @@
 """GET /orientation under load: imutrack serving a live source and open streams, against a bare app.
 
-    python bench/load.py [--rounds 3] [--duration 10] [--connections 16] [--streams 100] [--rate 4000]
+    python bench/load.py [--rounds 3] [--duration 10] [--connections 16] [--streams 100] [--devices 4] [--rate 1000]
 
 Two servers are measured side by side, in alternating rounds of one run:
 
-* imutrack: the installed ``imutrack serve`` (every middleware, the bounded protocol), its source
-  ``sim:random?rate=RATE`` ingesting (one simulated IMU at 4 kHz: the sample load of four 1 kHz
-  devices; one service tracks one source until multi-device serving exists), and ``--streams``
-  open ``/stream`` connections read by a holder process;
+* imutrack: the installed ``imutrack serve`` (every middleware, the bounded protocol), ``--devices``
+  simulated IMUs ``d0=sim:random?rate=RATE`` ... ingesting (four devices at 1 kHz: issue 11's load),
+  and ``--streams`` open ``/stream`` connections read by a holder process;
 * bare: a FastAPI app with the one route ``GET /orientation`` returning the very bytes imutrack
   served (fetched from it), on uvicorn's defaults (httptools): the ceiling of the framework.
 
@@ -133,12 +132,12 @@ def wrk(url: str, connections: int, duration: float, server_pid: int) -> dict:
             "socket_errors": socket_errors.group(0) if socket_errors else ""}
 
 
-def start_imutrack(rate: float, streams: int) -> tuple[subprocess.Popen, str]:
+def start_imutrack(devices: int, rate: float, streams: int) -> tuple[subprocess.Popen, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
     env["IMUTRACK_MAX_STREAMS"] = str(max(128, streams + 8))
-    process = subprocess.Popen(pinned(SERVER_CORE, IMUTRACK, "serve", "--source", f"sim:random?rate={rate:g}",
-                                      "--port", "0"), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                               env=env)
+    sources = [arg for k in range(devices) for arg in ("--source", f"d{k}=sim:random?rate={rate:g}&seed={k}")]
+    process = subprocess.Popen(pinned(SERVER_CORE, IMUTRACK, "serve", *sources, "--port", "0"),
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     line = process.stdout.readline()
     match = re.search(r"http://127\.0\.0\.1:\d+", line)
     if not match:
@@ -188,28 +187,29 @@ def stop(process: subprocess.Popen, sig: int = signal.SIGINT) -> int:
 
 
 def round_imutrack(args, workdir: str) -> tuple[dict, bytes]:
-    server, url = start_imutrack(args.rate, args.streams)
+    server, url = start_imutrack(args.devices, args.rate, args.streams)
+    names = [f"d{k}" for k in range(args.devices)]
     report = os.path.join(workdir, "streams.json")
     port = url.rsplit(":", 1)[1]
     holder = subprocess.Popen(pinned(CLIENT_CORE, sys.executable, __file__, "--hold-streams", port,
                                      str(args.streams), report))
     try:
         time.sleep(2.0)  # warm up: streams open, the estimator at its rate
-        before = json.loads(get(url + "/health"))
+        before = [json.loads(get(f"{url}/devices/{name}/health")) for name in names]
         result = wrk(url, args.connections, args.duration, server.pid)
-        health = json.loads(get(url + "/health"))
+        health = [json.loads(get(f"{url}/devices/{name}/health")) for name in names]
         document = get(url + "/orientation")
     finally:
         stop(holder, signal.SIGTERM)
         status = stop(server)
     with open(report) as f:
         streamed = json.load(f)
-    received = health["samples"]["received"] - before["samples"]["received"]
+    received = sum(h["samples"]["received"] - b["samples"]["received"] for h, b in zip(health, before))
     result.update({
         "exit": status,
         "samples_received": received,
         "ingest_hz": received / args.duration,
-        "dropped": health["samples"]["dropped_total"] + (health["source"].get("drops") or 0),
+        "dropped": sum(h["samples"]["dropped_total"] + (h["source"].get("drops") or 0) for h in health),
         "stream_events": streamed["events"],
         "streams_ended": streamed["ended"],
     })
@@ -222,7 +222,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="s of load per measurement")
     parser.add_argument("--connections", type=int, default=16, help="wrk's keep-alive connections")
     parser.add_argument("--streams", type=int, default=100, help="open /stream connections on imutrack")
-    parser.add_argument("--rate", type=float, default=4000.0, help="Hz, the simulated source's sample rate")
+    parser.add_argument("--devices", type=int, default=4, help="simulated devices imutrack tracks")
+    parser.add_argument("--rate", type=float, default=1000.0, help="Hz, each simulated device's sample rate")
     parser.add_argument("--bare-server", nargs=2, help=argparse.SUPPRESS)
     parser.add_argument("--hold-streams", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -243,7 +244,7 @@ def main() -> None:
 
     workdir = tempfile.mkdtemp(prefix="imutrack-load-")
     print(f"GET /orientation, {args.connections} connections, {args.duration:g} s per measurement, "
-          f"{args.rounds} rounds; imutrack with sim at {args.rate:g} Hz and {args.streams} streams", flush=True)
+          f"{args.rounds} rounds; imutrack with {args.devices} sim devices at {args.rate:g} Hz and {args.streams} streams", flush=True)
     print(f"{'round':>5} {'server':>8} {'req/s':>9} {'p99 ms':>7} {'req/cpu-s':>9} {'srv cpu':>7} {'wrk cpu':>7}"
           "  extra", flush=True)
     ratios, cpu_ratios, rows = [], [], []

@@ -99,7 +99,7 @@ def test_a_rig_file_gives_devices_in_order_with_their_own_settings(tmp_path):
     rig = load_rig(tmp_path / "rig.toml")
     assert [d.name for d in rig.devices] == ["thigh", "shank"]
     thigh, shank = rig.devices
-    assert thigh.mode == "marg" and thigh.params.tau_acc == 4.0 and thigh.origin.endswith("rig.toml:7")
+    assert thigh.mode == "marg" and thigh.params.tau_acc == 4.0 and thigh.origin.endswith("rig.toml:6")
     assert shank.mode is None and shank.params.tau_acc == 2.5  # the mode of [server] applies
     assert rig.server == {"publish_hz": 100, "mode": "imu"}
 
@@ -179,12 +179,11 @@ def test_in_imu_mode_the_relative_heading_is_said_to_drift():
         rel = get_json(url + "/relative?from=left&to=right")[1]
         assert rel["heading"] == "drifts" and "relative heading" in rel["caveat"] and "drifts" in rel["caveat"]
         assert rel["modes"] == {"from": "imu", "to": "imu"}
-        # Inclination alone is absolute: the relative rotation's tilt of "to"'s z axis in "from"'s is the truth's.
-        truth = quat.multiply(quat.conjugate(Q_LEFT), Q_RIGHT)
-        z_in_left = quat.rotate(quaternion(rel), [0, 0, 1])
-        # Each device's own z axis, seen in the earth frame, has the true tilt.
-        assert math.degrees(quat.angle_between(quaternion(rel), truth)) < 180  # the heading part may be anything
-        assert np.isfinite(z_in_left).all()
+        # Inclination is absolute, so q_rel still maps the vertical as seen by "to" onto the vertical as seen
+        # by "from", whatever the headings: up_left = q_rel up_right (rotations about up keep it).
+        up_right = quat.rotate(quat.conjugate(Q_RIGHT), [0, 0, 1])
+        up_left = quat.rotate(quat.conjugate(Q_LEFT), [0, 0, 1])
+        assert np.allclose(quat.rotate(quaternion(rel), up_right), up_left, atol=0.01)
 
 
 def test_ned_and_nwu_documents_are_the_closed_forms_and_their_euler_angles_follow():

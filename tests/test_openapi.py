@@ -46,7 +46,9 @@ def test_every_operation_documents_its_request_body_and_responses():
         status, document = get_json(url + "/openapi.json")
     assert status == 200
     paths = document["paths"]
-    assert set(paths) == {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare", "/push/sensorlogger"}
+    per_device = {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare"}
+    assert set(paths) == {*per_device, *(f"/devices/{{name}}{path}" for path in per_device), "/devices", "/relative",
+                          "/relative/stream", "/push/sensorlogger", "/devices/default/push/sensorlogger"}
     for path, operations in paths.items():
         for method, operation in operations.items():
             responses = operation["responses"]
@@ -54,7 +56,9 @@ def test_every_operation_documents_its_request_body_and_responses():
             for code, response in responses.items():
                 assert response.get("content"), (method, path, code)  # every response has its media type
                 for media in response["content"].values():
-                    assert path == "/stream" or media.get("schema"), (method, path, code)
+                    assert path.endswith("/stream") or media.get("schema"), (method, path, code)
+            if path.startswith("/devices/{name}") or path.startswith("/relative"):
+                assert "404" in responses, (method, path)  # an unknown device
             if method in ("post", "delete"):
                 assert "403" in responses, (method, path)
     push = paths["/push/sensorlogger"]["post"]
@@ -84,8 +88,9 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation():
         wait_for_json(url + "/orientation", what="an estimate")
         schema = schemathesis.openapi.from_url(url + "/openapi.json")
         operations = [result.ok() for result in schema.get_all_operations()]
-        assert len(operations) == 8  # GET /orientation, /stream, /health, /calibration; POST /reset, /tare;
-        # DELETE /tare; push
+        # GET /orientation, /stream, /health, /calibration; POST /reset, /tare; DELETE /tare: each also under
+        # /devices/{name}; GET /devices, /relative, /relative/stream; the push, also under /devices/default.
+        assert len(operations) == 19
         pushed: list[int] = []
         for operation in operations:
             _fuzz(url, operation, pushed)
@@ -99,9 +104,9 @@ def _fuzz(base: str, operation, pushed: list[int]) -> None:
                          phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
     @hypothesis.given(case=operation.as_strategy())
     def check(case):
-        if operation.path == "/stream":  # a live stream never ends: its head is what is checked
-            with requests.get(base + "/stream", params=case.query, stream=True, timeout=10) as response:
-                assert response.status_code in (200, 422), response.status_code
+        if operation.path.endswith("/stream"):  # a live stream never ends: its head is what is checked
+            with requests.get(base + case.formatted_path, params=case.query, stream=True, timeout=10) as response:
+                assert response.status_code in (200, 404, 422), response.status_code
                 expected = "text/event-stream" if response.status_code == 200 else "application/json"
                 assert response.headers["content-type"].startswith(expected)
             return

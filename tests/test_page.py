@@ -139,3 +139,45 @@ def test_page_draws_the_magnetometer_coverage_cloud():
                         return n; })()""",
         ) > 50
         wait_for(blue, what="the point cloud drawn (its next poll has the points)")
+
+
+def test_page_shows_every_device_and_the_relative_orientation_of_a_pair(tmp_path):
+    from imutrack.service.devices import Devices
+    from imutrack.simulator.profiles import Static
+
+    q_left, q_right = quat.from_euler_zyx([0.4, -0.2, 0.3]), quat.from_euler_zyx([0.9, 0.35, -0.25])
+    trackers = [Tracker(SimSource(Static(q), rate_hz=200.0, spec=ImuSpec.ideal(), speed=4.0), FusionFilter(),
+                        name=name) for name, q in (("thigh", q_left), ("shank", q_right))]
+    with running_server(create_app(Devices(trackers))) as url, Browser(url + "/") as browser:
+        wait_for(lambda: page_value(browser, "window.imutrack && Object.keys(window.imutrack.devices).length === 2"
+                                    " && window.imutrack.relative !== null && window.imutrack.devices.shank.t > 3"),
+                 what="both devices and the relative orientation")
+        names, rows = page_value(browser, "[window.imutrack.names, [...document.querySelectorAll('#device-rows tr')]"
+                                 ".map((r) => r.cells[0].textContent)]")
+        assert names == ["thigh", "shank"] and rows == ["thigh", "shank"]
+        # Each row shows its device's angles, from its own WebSocket.
+        doc, shown = page_value(browser, "[window.imutrack.devices.shank, document.getElementById('dev-shank')"
+                                ".textContent]")
+        assert shown.split()[0] == f"{doc['euler_deg']['yaw']:.1f}\u00b0"
+        q = np.array([doc["quaternion"][c] for c in "wxyz"])
+        assert math.degrees(quat.angle_between(q, q_right)) < 0.5
+        # The relative orientation of the pair chosen (thigh -> shank): the truth, shown as received.
+        wait_for(lambda: page_value(browser, "window.imutrack.relative.t.to > 3"), what="converged relative")
+        rel, angle = page_value(browser, "[window.imutrack.relative, document.getElementById('rel-angle').textContent]")
+        truth = quat.multiply(quat.conjugate(q_left), q_right)
+        assert rel["from"] == "thigh" and rel["to"] == "shank"
+        assert math.degrees(quat.angle_between([rel["quaternion"][c] for c in "wxyz"], truth)) < 1.0
+        assert angle == f"{rel['angle_deg']:.1f}\u00b0"
+        # Choosing the other way round and another sequence reconnects the relative socket.
+        page_value(browser, "(() => { const f = document.getElementById('rel-from'); f.value = 'shank';"
+                   " document.getElementById('rel-to').value = 'thigh';"
+                   " document.getElementById('rel-seq').value = 'XYZ'; f.onchange(); return true; })()")
+        wait_for(lambda: page_value(browser, "window.imutrack.relative && window.imutrack.relative.from === 'shank'"),
+                 what="the pair reversed")
+        assert page_value(browser, "window.imutrack.relative.euler_deg.sequence") == "XYZ"
+        # The 3D view follows the device chosen.
+        page_value(browser, "(() => { const s = document.getElementById('view-device'); s.value = 'shank';"
+                   " s.onchange({target: s}); return true; })()")
+        wait_for(lambda: page_value(browser, "window.imutrack.doc && window.imutrack.doc.device === 'shank'"),
+                 what="the view on shank")
+        (tmp_path / "devices.png").write_bytes(browser.screenshot())

@@ -141,5 +141,6 @@ def test_the_readme_lists_every_setting_with_its_flag_and_variable():
     table = readme[readme.index("### Settings"):]
     for name in Settings.model_fields:
         flag, variable, default = "--" + name.replace("_", "-"), f"IMUTRACK_{name.upper()}", getattr(DEFAULTS, name)
-        shown = "none" if default in (None, ()) else f"`{default}`"
+        listed = ", ".join(default) if isinstance(default, tuple) else default
+        shown = "none" if default in (None, ()) else f"`{listed}`"
         assert f"| `{flag}` | `{variable}` | {shown} | " in table, name

@@ -43,7 +43,7 @@ def add_parser(commands) -> None:
         what = f"{field.description}; one of {', '.join(choices)}" if choices else field.description
         default = getattr(DEFAULTS, name)
         listed = typing.get_origin(field.annotation) is tuple
-        shown = "none" if default in (None, ()) else default
+        shown = "none" if default in (None, ()) else ", ".join(default) if listed else default
         # No argparse default and no type: Settings validates flags and environment alike.
         serve.add_argument(
             flag(name),
