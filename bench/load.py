@@ -244,7 +244,9 @@ def main() -> None:
 
     workdir = tempfile.mkdtemp(prefix="imutrack-load-")
     print(f"GET /orientation, {args.connections} connections, {args.duration:g} s per measurement, "
-          f"{args.rounds} rounds; imutrack with {args.devices} sim devices at {args.rate:g} Hz and {args.streams} streams", flush=True)
+          f"{args.rounds} rounds; imutrack with {args.devices} sim devices at {args.rate:g} Hz and "
+          f"{args.streams} streams",
+          flush=True)
     print(f"{'round':>5} {'server':>8} {'req/s':>9} {'p99 ms':>7} {'req/cpu-s':>9} {'srv cpu':>7} {'wrk cpu':>7}"
           "  extra", flush=True)
     ratios, cpu_ratios, rows = [], [], []
