@@ -65,7 +65,8 @@ _GUARDED = error_responses({
     401: "the service has a token and the request did not carry it (error unauthorized)",
 })
 _STATE_CHANGING = error_responses({403: "sent by a page of another origin (error cross_origin)"})
-_UNKNOWN_DEVICE = error_responses({404: "no device of that name (error unknown_device; detail: the devices)"})
+_UNKNOWN_DEVICE = error_responses({404: "no device of that name (error unknown_device; detail: the devices)",
+                                   422: "a parameter is not valid (error invalid_request)"})
 #: The routers each device has under /devices/{name}/ as well.
 _PER_DEVICE = (orientation, health, calibration, control)
 

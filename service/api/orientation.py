@@ -62,7 +62,8 @@ def estimate_response(tracker: Tracker, frame: str = "ENU", continuous: bool = F
     return Response(state.document(frame, continuous), media_type="application/json")
 
 
-@router.get("/orientation", response_class=Response, responses=ESTIMATE_RESPONSES)
+@router.get("/orientation", response_class=Response, responses={
+    **ESTIMATE_RESPONSES, **error_responses({422: "frame or continuous is not valid (error invalid_request)"})})
 async def orientation(tracker: TrackerDep, frame: EarthFrame = FRAME_QUERY,
                       continuous: bool = CONTINUOUS_QUERY) -> Response:
     """The latest estimate: unit quaternion (w, x, y, z), sensor-to-earth (ENU unless ``frame``), and Euler angles."""

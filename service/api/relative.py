@@ -68,7 +68,8 @@ async def relative_orientation(
                     media_type="application/json")
 
 
-@router.get("/relative/stream", response_class=StreamingResponse, responses=STREAM_RESPONSES)
+@router.get("/relative/stream", response_class=StreamingResponse,
+            responses={**STREAM_RESPONSES, **error_responses({404: "from or to is not a device (unknown_device)"})})
 async def relative_stream(
     relative: RelativeDep,
     devices: DevicesDep,
