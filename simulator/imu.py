@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,3 +202,17 @@ class SimulatedImu:
         fresh = copy.copy(self)
         fresh.reset()
         return fresh.next_batch(round(duration_s * self.rate_hz))
+
+    def batches(self, duration_s: float, size: int = 16_384) -> Iterator[tuple[SampleBatch, Truth]]:
+        """The samples of ``generate(duration_s)``, bit for bit, as consecutive batches of ``size``.
+
+        Batches that fit in the processor's caches make a long run about twice as fast to generate."""
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s!r}")
+        fresh = copy.copy(self)
+        fresh.reset()
+        remaining = round(duration_s * self.rate_hz)
+        while remaining > 0:
+            n = min(size, remaining)
+            remaining -= n
+            yield fresh.next_batch(n)

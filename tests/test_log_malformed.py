@@ -51,8 +51,15 @@ def test_text_in_a_number_column_names_file_and_line(tmp_path):
     expect_error(path, 7, "gyr_y_rad_s", "'abc'", "not a number")
 
 
-def test_non_finite_literal_is_an_error(tmp_path):
-    expect_error(log(tmp_path, GOOD + "0.03,nan,0,0,0,0,1\n0.04,0,0,0,0,0,1\n"), 7, "not a finite number")
+def test_non_finite_literals_are_counted_missing_readings(tmp_path):
+    """nan/inf in acc: that reading is missing; in the time or the gyro: the row is dropped; both counted."""
+    body = GOOD + "0.03,nan,0,0,0,0,1\n0.04,0,0,0,inf,0,1\n0.05,0,0,0,0,-Infinity,1\n"
+    body += "nan,0,0,0,0,0,1\n0.06,0,0,0,0,0,1\n"
+    rec = open_log(log(tmp_path, body))
+    assert rec.batch.t.tolist() == [0.0, 0.01, 0.02, 0.04, 0.05, 0.06]
+    assert np.isnan(rec.batch.acc[3:5]).all() and rec.batch.acc[5].tolist() == [0, 0, 1]
+    assert rec.metadata["skipped_rows"] == 2 and rec.metadata["missing_readings"] == 2
+    assert any("2 non-finite" in note for note in rec.metadata["notes"])
 
 
 def test_missing_gyro_value_is_an_error(tmp_path):

@@ -33,7 +33,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Iterable
 from datetime import datetime, timezone
 
@@ -42,39 +41,34 @@ import numpy as np
 from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import Sample, SampleBatch
 
-from .merge import measured_rate
+from .columnar import CsvParseError, csv_rows, read_csv_rows
+from .logtable import (
+    ACC,
+    FORMAT,
+    GYR,
+    MAG,
+    METADATA_KEYS,
+    REF,
+    VERSION,
+    columns_for,
+    log_columns,
+    parse_metadata,
+    recording_from_columns,
+)
 from .recording import Recording
-from .table import parse_table, timed
+from .table import parse_table
 
 __all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv",
            "is_imutrack_csv"]
 
-FORMAT = "imutrack-log"
-VERSION = 1
 _SIGNATURE = f"# format: {FORMAT}/"
-_GYR = ["gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s"]
-_ACC = ["acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2"]
-_MAG = ["mag_x_uT", "mag_y_uT", "mag_z_uT"]
-_REF = ["ref_qw", "ref_qx", "ref_qy", "ref_qz"]
-_METADATA_KEYS = ("device", "protocol", "rate_hz", "frame", "start_time", "time_base", "notes")
 #: Lines before the header row, always the same: numpy.loadtxt(path, delimiter=",", skiprows=HEADER_LINE)
 #: reads the numbers of a log without missing readings; genfromtxt(skip_header=METADATA_LINES, names=True) any log.
-METADATA_LINES = 1 + len(_METADATA_KEYS)
+METADATA_LINES = 1 + len(METADATA_KEYS)
 HEADER_LINE = METADATA_LINES + 1
-
-
-def columns_for(sensors: Iterable[str], *, reference: bool = False, time_unit: str = "s") -> list[str]:
-    """Header names for a source delivering ``sensors`` (a subset of "gyr", "acc", "mag")."""
-    sensors = set(sensors)
-    unknown = sensors - {"gyr", "acc", "mag"}
-    if unknown or "gyr" not in sensors:
-        raise ValueError(f"sensors must include 'gyr' and only 'gyr', 'acc', 'mag'; got {sorted(sensors)}")
-    if time_unit not in ("s", "ns"):
-        raise ValueError("time_unit must be 's' or 'ns'")
-    cols = ["t_s" if time_unit == "s" else "t_ns"] + _GYR
-    cols += _ACC if "acc" in sensors else []
-    cols += _MAG if "mag" in sensors else []
-    return cols + (_REF if reference else [])
+#: Rows formatted per block by write_batch (each block is formatted whole, then buffered).
+_BATCH_ROWS = 200_000
+_KNOWN_COLUMNS = frozenset(["t_s", "t_ns", *GYR, *ACC, *MAG, *REF])
 
 
 def _utc_now_iso() -> str:
@@ -136,9 +130,9 @@ class CsvLogWriter:
         flush_rows: int = 1000,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        unknown = set(metadata or {}) - set(_METADATA_KEYS)
+        unknown = set(metadata or {}) - set(METADATA_KEYS)
         if unknown:
-            raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(_METADATA_KEYS)})")
+            raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(METADATA_KEYS)})")
         self.path = os.fspath(path)
         self.columns = columns_for(sensors, reference=reference, time_unit=time_unit)
         self._has_acc = "acc_x_m_s2" in self.columns
@@ -150,11 +144,12 @@ class CsvLogWriter:
         self._clock = clock
         # (bytes of the file known to be on disk, rows not yet known to be): one attribute, so a
         # single assignment updates both and an interruption anywhere leaves them consistent.
-        self._state: tuple[int, list[str]] = (0, [])
+        self._state: tuple[int, list[bytes]] = (0, [])
         self._in_flush = False
         self._close_requested = False
         self.rows_written = 0
         self.rows_rejected = 0
+        self._pending_rows = 0  # rows buffered since the last flush
         header = ",".join(self.columns) + "\n"
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
         self._fd: int | None = fd
@@ -167,8 +162,8 @@ class CsvLogWriter:
                 meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
-                lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
-                self._state[1].append("".join(lines) + header)
+                lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in METADATA_KEYS]
+                self._state[1].append(("".join(lines) + header).encode())
                 self.flush()
         except BaseException:
             os.close(fd)
@@ -185,7 +180,7 @@ class CsvLogWriter:
         if found is not None and found + "\n" != header:
             raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
         if found is None:
-            self._state[1].append(header)
+            self._state[1].append(header.encode())
 
     @property
     def closed(self) -> bool:
@@ -207,16 +202,29 @@ class CsvLogWriter:
         if self._reference:
             parts += _fields(reference, 4)
         rows = self._state[1]
-        rows.append(",".join(parts) + "\n")  # one append: the buffer only ever holds whole rows
+        rows.append((",".join(parts) + "\n").encode())  # one append: the buffer only ever holds whole rows
         self.rows_written += 1
-        if len(rows) >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
+        self._pending_rows += 1
+        if self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
     def write_batch(self, batch: SampleBatch, reference: np.ndarray | None = None) -> None:
-        """Buffer every row of a batch (reference: (N, 4) or None)."""
-        refs = reference.tolist() if reference is not None else [None] * len(batch)
-        for sample, ref in zip(batch.samples(), refs):
-            self.write(sample, ref)
+        """Buffer every row of a batch (reference: (N, 4) or None), formatted block by block at C speed.
+
+        The same rows as ``write`` would write, one by one: rows with a non-finite time or gyro value
+        are counted in ``rows_rejected``; partly non-finite vectors are missing (empty fields)."""
+        if self._fd is None:
+            raise ValueError("write to a closed CsvLogWriter")
+        for start in range(0, len(batch), _BATCH_ROWS):
+            part = batch.slice(start, start + _BATCH_ROWS)
+            ref = None if reference is None else np.asarray(reference)[start : start + _BATCH_ROWS]
+            columns, rejected = log_columns(self.columns, part, ref if self._reference else None)
+            self._state[1].append(csv_rows(columns))  # one append of whole rows
+            self.rows_rejected += rejected
+            self.rows_written += len(part) - rejected
+            self._pending_rows += len(part) - rejected
+            if self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
+                self.flush()
 
     def flush(self) -> None:
         """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once.
@@ -231,11 +239,12 @@ class CsvLogWriter:
         try:
             base, rows = self._state
             k = len(rows)
-            data = "".join(rows[:k]).encode()
+            data = memoryview(rows[0] if k == 1 else b"".join(rows[:k]))
             while (done := os.fstat(self._fd).st_size - base) < len(data):
                 os.write(self._fd, data[done:])
             os.fsync(self._fd)
             self._state = (base + len(data), rows[k:])
+            self._pending_rows = 0
             self._last_flush = self._clock()
         finally:
             self._in_flush = False
@@ -270,131 +279,98 @@ def is_imutrack_csv(head: str) -> bool:
 
 
 def _metadata(lines: list[str], name: str) -> dict:
-    meta: dict = {}
+    raw: dict[str, str] = {}
     for line in lines:
         key, sep, value = line[1:].partition(":")
         if sep:
-            meta[key.strip()] = value.strip()
-    fmt = meta.pop("format", "")
-    if not fmt.startswith(f"{FORMAT}/"):
-        raise LogFormatError(name, f"not an imutrack log (first line must start with '{_SIGNATURE}')", 1)
-    try:
-        meta["version"] = int(fmt.split("/", 1)[1])
-    except ValueError:
-        raise LogFormatError(name, f"bad format version in '{fmt}'", 1) from None
-    if meta["version"] > VERSION:
-        raise LogFormatError(name, f"format version {meta['version']} is newer than this reader ({VERSION})", 1)
-    meta = {k: v for k, v in meta.items() if v != ""}
-    meta["notes"] = [meta["notes"]] if "notes" in meta else []
-    if "rate_hz" in meta:
-        try:
-            rate = float(meta["rate_hz"])
-        except ValueError:
-            rate = math.nan
-        if not (math.isfinite(rate) and rate > 0.0):
-            raise LogFormatError(name, f"rate_hz '{meta['rate_hz']}' is not a positive number of Hz")
-        meta["rate_hz"] = rate
-    return meta
+            raw[key.strip()] = value
+    return parse_metadata(raw, name)
 
 
-#: Letters of 'nan' and 'inf', which numpy's parser takes but the format forbids. Any other
-#: stray character stops that parser early, which the row count then reveals.
-_FORBIDDEN_LETTERS = ("n", "N", "i", "I")
+def _fast_read(data: bytes, name: str, sort: bool) -> Recording | None:
+    """The log read at C speed, or None to take the careful path (which names any problem).
 
-
-def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
-    """(metadata lines, header, (N, C) floats) parsed at C speed, or None to take the careful path.
-
-    Only a log as CsvLogWriter writes it, timed in seconds, qualifies (integer t_ns needs
-    exact int64 parsing): the eight metadata lines, the header,
-    rows of plain numbers (empty fields for missing readings) ending in a newline, time
-    never decreasing and gyro finite. Anything else (a partial last row, text, 'nan',
-    unsorted time) goes to parse_table, which names the file and line of the problem.
+    Only a log shaped as CsvLogWriter writes it qualifies: the eight metadata lines, a header of
+    log columns, then rows of plain numbers (empty fields for missing readings; ``nan``/``inf``
+    allowed), ``len(header)`` fields each, no blank or comment lines, time and gyro never empty,
+    time not decreasing unless ``sort``.
     """
-    lines = text.split("\n", METADATA_LINES + 1)
-    if len(lines) <= METADATA_LINES + 1 or not text.endswith("\n") or "\r" in text:
-        return None
-    metadata, header, body = lines[:METADATA_LINES], lines[METADATA_LINES].split(","), lines[-1]
-    if header[0] != "t_s" or not all(m.startswith("#") for m in metadata) or any(c in body for c in _FORBIDDEN_LETTERS):
-        return None
-    # Missing readings are empty fields; numpy's parser wants a number in every field.
-    if ",," in body or ",\n" in body:
-        body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
-    rows_count = body.count("\n")
+    cut = 0
+    for _ in range(HEADER_LINE):
+        cut = data.find(b"\n", cut) + 1
+        if cut == 0:
+            return None
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # older numpy warns where it stops early
-            values = np.fromstring(body.replace("\n", ","), dtype=np.float64, sep=",")
-    except ValueError:  # newer numpy raises there
+        preamble = data[:cut].decode("utf-8").split("\n")[:HEADER_LINE]
+    except UnicodeDecodeError:
         return None
-    if values.size != rows_count * len(header):  # a row of the wrong length, or text
+    metadata_lines, header = preamble[:METADATA_LINES], preamble[METADATA_LINES].split(",")
+    if (not all(m.startswith("#") for m in metadata_lines) or "\r" in preamble[METADATA_LINES]
+            or not set(header) <= _KNOWN_COLUMNS or len(set(header)) != len(header)):
         return None
-    rows = values.reshape(rows_count, len(header))
-    if not np.all(np.isfinite(rows[:, :4])) or np.any(np.diff(rows[:, 0]) < 0):
+    skipped = 0
+    if not data.endswith(b"\n"):  # a crash mid-row: drop the partial last line
+        data = data[: data.rfind(b"\n") + 1]
+        skipped = 1
+    if b"\r" in data[cut : cut + 4096]:
         return None
-    return metadata, header, rows
+    meta = _metadata(metadata_lines, name)
+    try:
+        columns, empty = read_csv_rows(data, header, METADATA_LINES, frozenset({"t_ns"}))
+    except CsvParseError:
+        return None
+    rows = len(columns[header[0]])
+    if rows == 0 or any(c in empty for c in ("t_s", *GYR)):
+        return None
+    # The parser reads a row with too many fields as an error, one with too few as empty fields at
+    # its end: only then (an empty last field) count separators and lines to tell the two apart.
+    if header[-1] in empty and (data.count(b",", cut) != rows * (len(header) - 1) or data.count(b"\n", cut) != rows):
+        return None
+    t = columns.get("t_s")
+    if t is not None and not sort and np.any(np.diff(t[np.isfinite(t)]) < 0):
+        return None
+    literal = {c: ~empty[c] for c in empty}
+    return recording_from_columns(columns, meta, name, sort=sort, fmt="imutrack-csv", literal=literal,
+                                  skipped=skipped)
+
+
+def _careful_read(text: str, name: str, sort: bool) -> Recording:
+    """The log through the line-by-line table parser: any problem raises LogFormatError naming file:line."""
+    table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
+    meta = _metadata(table.metadata_lines, name)
+    header = table.header
+    time_column = "t_s" if "t_s" in header else "t_ns" if "t_ns" in header else None
+    if time_column is None:
+        raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
+    columns, literal = {}, {}
+    for j, c in enumerate(header):
+        if c == "t_ns":
+            columns[c] = table.ints(j)
+        elif c in _KNOWN_COLUMNS:
+            columns[c] = table.floats(j, allow_empty=c not in ("t_s", *GYR), finite=False)
+            literal[c] = table.text(j) != ""
+    return recording_from_columns(columns, meta, name, sort=sort, fmt="imutrack-csv", literal=literal,
+                                  skipped=table.skipped, lines=table.lines)
 
 
 def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
-    """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder)."""
+    """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder).
+
+    A non-finite value (``nan``, ``inf``) makes its acc / mag / reference reading missing, or drops
+    its row when it is the time or a gyro value; both are counted (see logtable.py)."""
     name = os.fspath(path)
     try:
         with open(name, "rb") as f:
-            text = f.read().decode("utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LogFormatError(name, f"cannot read ({exc})") from None
-    fast = _fast_rows(text)
-    if fast is not None:
-        metadata_lines, header, rows = fast
-        reordered, skipped = False, 0
-
-        def column(j: int, allow_empty: bool) -> np.ndarray:
-            return rows[:, j]
-
-    else:
-        table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
-        metadata_lines, header, skipped = table.metadata_lines, table.header, table.skipped
-        time_column = "t_s" if "t_s" in header else "t_ns" if "t_ns" in header else None
-        if time_column is None:
-            raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-        table, _ = timed(table, time_column, sort=sort, integer=time_column == "t_ns")
-        reordered = table.reordered
-
-        def column(j: int, allow_empty: bool) -> np.ndarray:
-            return table.ints(j) if header[j] == "t_ns" else table.floats(j, allow_empty=allow_empty)
-
-    meta = _metadata(metadata_lines, name)
-    if "t_s" in header:
-        t = column(header.index("t_s"), False)
-    elif "t_ns" in header:
-        ns = column(header.index("t_ns"), False).astype(np.int64)
-        t = (ns - ns[0]).astype(np.float64) / 1e9 if len(ns) else np.zeros(0)
-        meta["t0_ns"] = int(ns[0]) if len(ns) else None
-    else:
-        raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-    if reordered:
-        meta["notes"].append("rows reordered by time (sort=True)")
-
-    def group(cols, required=False):
-        present = [c in header for c in cols]
-        if not any(present) and not required:
-            return None
-        missing = [c for c, p in zip(cols, present) if not p]
-        if missing:
-            raise LogFormatError(name, f"missing column(s) {', '.join(missing)}")
-        return np.stack([column(header.index(c), not required) for c in cols], axis=1)
-
-    gyr = group(_GYR, required=True)
-    batch = SampleBatch(t, gyr, group(_ACC), group(_MAG))
-    ref = group(_REF)
-    meta.update(path=name, skipped_rows=skipped, format="imutrack-csv")
-    meta.setdefault("device", "")
-    meta.setdefault("frame", "sensor")
-    meta.setdefault("notes", [])
-    if "rate_hz" not in meta:
-        meta["rate_hz"] = measured_rate(t)
-    if ref is not None:
-        meta.setdefault("reference_frame", "ENU")
-    if skipped:
-        meta["notes"].append(f"dropped {skipped} partial last row")
-    return Recording(batch, ref, None, meta, "imutrack-csv")
+            data = f.read()
+    except OSError as exc:
+        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    recording = _fast_read(data, name, sort)
+    if recording is not None:
+        return recording
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(name, f"not UTF-8 text (byte {exc.start})") from None
+    return _careful_read(text, name, sort)

@@ -1,15 +1,17 @@
 """open_log: recognise a log's format from its content and read it.
 
-Recognition looks at content, not names alone: the HDF5 / MAT-file signatures, the first
-line of a text file (imutrack's ``# format: imutrack-log/``, EuRoC's ``#timestamp`` with
-``w_RS_S_x``, Sensor Logger's ``time,seconds_elapsed``, x-IMU3's ``Timestamp (us)`` with
+Recognition looks at content, not names alone: the HDF5 / MAT-file, Parquet (``PAR1``),
+ROS 1 bag, MCAP and SQLite (ROS 2 .db3) signatures, a JSON array of Sensor Logger records,
+the first line of a text file (imutrack's ``# format: imutrack-log/``, EuRoC's ``#timestamp``
+with ``w_RS_S_x``, Sensor Logger's ``time,seconds_elapsed``, x-IMU3's ``Timestamp (us)`` with
 ``Gyroscope X``, phyphox's ``Time (s)`` with sensor columns), and for folders and zips the
-member files (and their headers). A Sensor Logger or x-IMU3 CSV given on its own is read
-with the rest of its folder.
+member files (and their headers); a folder with a ROS 2 bag's metadata.yaml is that bag.
+A Sensor Logger or x-IMU3 CSV given on its own is read with the rest of its folder.
 """
 
 from __future__ import annotations
 
+import codecs
 import inspect
 from pathlib import Path
 
@@ -20,9 +22,11 @@ from .bundle import Bundle
 from .capture import read_capture
 from .csvlog import is_imutrack_csv, read_imutrack_csv
 from .euroc import find_euroc_imu, is_euroc_header, read_euroc
+from .parquetlog import is_parquet_head, read_parquet_log
 from .phyphox import is_phyphox_bundle, is_phyphox_header, read_phyphox
 from .recording import Recording
-from .sensorlogger import is_sensorlogger_bundle, is_sensorlogger_header, read_sensorlogger
+from .rosbag import is_rosbag2_folder, is_rosbag_head, read_rosbag
+from .sensorlogger import is_sensorlogger_bundle, is_sensorlogger_header, is_sensorlogger_json_head, read_sensorlogger
 from .xio import is_xio_header, read_xio
 
 __all__ = ["open_log", "detect_format", "READERS"]
@@ -34,6 +38,8 @@ READERS = {
     "sensorlogger": read_sensorlogger,
     "phyphox": read_phyphox,
     "xio": read_xio,
+    "imutrack-parquet": read_parquet_log,
+    "rosbag": read_rosbag,
 }
 
 
@@ -45,6 +51,19 @@ def _head(path: Path) -> bytes:
         raise LogFormatError(path, f"cannot read ({exc})") from None
 
 
+def excerpt(head: bytes, size: int = 40) -> str:
+    """A short, escaped excerpt of a file's first line for an error message: text quoted, bytes escaped."""
+    first = head.split(b"\n", 1)[0]
+    cut = first[:size]
+    try:
+        text = codecs.getincrementaldecoder("utf-8")().decode(cut)  # a character cut at the end is left out
+    except UnicodeDecodeError:
+        text = None
+    if text is not None and text.isprintable():
+        return f"first line: {text!r}{'...' if len(first) > size else ''}"
+    return f"binary content, first bytes: {head[: size // 2]!r}{'...' if len(head) > size // 2 else ''}"
+
+
 def detect_format(path) -> tuple[str, Path]:
     """(format name, path to give its reader) for a file, folder or zip; LogFormatError if unknown."""
     p = Path(path)
@@ -54,6 +73,12 @@ def detect_format(path) -> tuple[str, Path]:
         head = _head(p)
         if is_broad_head(head):
             return "broad", p
+        if is_parquet_head(head):
+            return "imutrack-parquet", p
+        if is_rosbag_head(head):
+            return "rosbag", p
+        if is_sensorlogger_json_head(head):
+            return "sensorlogger", p
         if not head.startswith(b"PK\x03\x04"):
             text = head.decode("utf-8", "replace")
             if is_imutrack_csv(text):
@@ -66,10 +91,11 @@ def detect_format(path) -> tuple[str, Path]:
                 return "xio", p.parent
             if is_phyphox_header(text):
                 return "phyphox", p
-            first = text.split("\n", 1)[0][:120]
-            raise LogFormatError(p, f"unrecognised log format (first line: {first!r})", 1)
+            raise LogFormatError(p, f"unrecognised log format ({excerpt(head)})", 1)
     elif find_euroc_imu(p) is not None:
         return "euroc", p
+    elif is_rosbag2_folder(p):
+        return "rosbag", p
     bundle = Bundle(p)
     if is_sensorlogger_bundle(bundle):
         return "sensorlogger", p

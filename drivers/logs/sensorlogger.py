@@ -1,4 +1,10 @@
-"""Sensor Logger (Android / iOS app) exports: a folder or zip of per-sensor CSVs.
+"""Sensor Logger (Android / iOS app) exports: a folder or zip of per-sensor CSVs, or the JSON export.
+
+The JSON export is one file holding an array of objects, one per row of the CSV export: its
+``sensor`` key names the sensor (the CSV file's name without ``.csv``: ``Gyroscope``,
+``Metadata``, ...) and the other keys are that file's columns, values as strings; the records
+of one sensor are grouped and sorted by time (the layout described in the app author's
+awesome-sensor-logger README, "File Handling / JSON"). Both read the same way from there.
 
 Each sensor file has ``time`` (UTC epoch ns, shared by all files), ``seconds_elapsed`` and
 value columns in varying order (``Gyroscope.csv`` is ``time,seconds_elapsed,z,y,x``), so
@@ -25,6 +31,10 @@ Time: t = (time - time of the first gyro row) / 1e9 s; ``metadata["t0_ns"]`` kee
 
 from __future__ import annotations
 
+import os
+import zipfile
+from collections.abc import Callable
+
 import numpy as np
 
 from imutrack.errors import LogFormatError
@@ -35,7 +45,7 @@ from .merge import interpolate_linear, interpolate_slerp, measured_rate
 from .recording import Recording
 from .table import parse_table, timed
 
-__all__ = ["read_sensorlogger", "is_sensorlogger_bundle", "is_sensorlogger_header"]
+__all__ = ["read_sensorlogger", "is_sensorlogger_bundle", "is_sensorlogger_header", "is_sensorlogger_json_head"]
 
 _XYZ = ["x", "y", "z"]
 _QUAT = ["qw", "qx", "qy", "qz"]
@@ -52,27 +62,83 @@ def is_sensorlogger_bundle(bundle: Bundle) -> bool:
 
 
 class _Stream:
-    """One sensor file: times (ns, sorted) and its value columns by name."""
+    """One sensor: times (ns, sorted) and its value columns (M, k)."""
 
-    def __init__(self, bundle: Bundle, member: str, columns: list[str], sort: bool) -> None:
-        table = parse_table(bundle.read_text(member), bundle.label(member))
-        table, self.ns = timed(table, "time", sort=sort, integer=True)
-        self.values = table.vectors([table.column(c) for c in columns], allow_empty=False)
-        self.skipped = table.skipped
+    def __init__(self, ns: np.ndarray, values: np.ndarray, skipped: int = 0) -> None:
+        self.ns, self.values, self.skipped = ns, values, skipped
 
     def times(self, ns0: int) -> np.ndarray:
         return (self.ns - ns0).astype(np.float64) / 1e9
 
 
-def _platform(bundle: Bundle) -> tuple[str, str]:
+#: A sensor's stream by name (e.g. "Gyroscope") and value columns, or None when the export lacks it.
+Streams = Callable[[str, list[str]], "_Stream | None"]
+
+
+def _csv_export(bundle: Bundle, sort: bool) -> tuple[Streams, dict]:
+    def stream(sensor: str, columns: list[str]) -> _Stream | None:
+        member = bundle.find(f"{sensor}.csv")
+        if member is None:
+            return None
+        table = parse_table(bundle.read_text(member), bundle.label(member))
+        table, ns = timed(table, "time", sort=sort, integer=True)
+        return _Stream(ns, table.vectors([table.column(c) for c in columns], allow_empty=False), table.skipped)
+
     member = bundle.find("Metadata.csv")
-    if member is None:
-        return "", ""
-    table = parse_table(bundle.read_text(member), bundle.label(member), numeric=False)
-    if len(table) == 0:
-        return "", ""
-    row = dict(zip(table.header, (str(c).strip() for c in table.cells[0])))
-    return row.get("platform", ""), row.get("device name", "")
+    info: dict = {}
+    if member is not None:
+        table = parse_table(bundle.read_text(member), bundle.label(member), numeric=False)
+        if len(table):
+            info = dict(zip(table.header, (str(c).strip() for c in table.cells[0])))
+    return stream, info
+
+
+def is_sensorlogger_json_head(head: bytes) -> bool:
+    """The start of a JSON export: an array whose first object has a ``sensor`` key."""
+    text = head.decode("utf-8", "replace").lstrip("\ufeff \t\r\n")
+    return text.startswith("[") and text[1:].lstrip().startswith("{") and '"sensor"' in text[:400]
+
+
+def _json_export(path, sort: bool) -> tuple[Streams, dict]:
+    import polars as pl
+
+    name = os.fspath(path)
+    try:
+        frame = pl.read_json(name, infer_schema_length=None)
+    except Exception as exc:  # polars' own errors for malformed JSON
+        raise LogFormatError(name, f"not a Sensor Logger JSON export ({str(exc).splitlines()[0][:200]})") from None
+    if "sensor" not in frame.columns:
+        raise LogFormatError(name, "not a Sensor Logger JSON export (no 'sensor' key)")
+
+    def rows(sensor: str):
+        return frame.filter(pl.col("sensor") == sensor)
+
+    def stream(sensor: str, columns: list[str]) -> _Stream | None:
+        part = rows(sensor)
+        if part.height == 0:
+            return None
+        absent = [c for c in ["time", *columns] if c not in part.columns]
+        if absent:
+            raise LogFormatError(name, f"{sensor} records lack {', '.join(absent)}")
+        try:
+            ns = part["time"].cast(pl.String).cast(pl.Int64).to_numpy()
+            values = part.select(pl.col(c).cast(pl.String).cast(pl.Float64) for c in columns).to_numpy()
+        except pl.exceptions.PolarsError as exc:
+            raise LogFormatError(name, f"{sensor}: {str(exc).splitlines()[0][:200]}") from None
+        if np.isnan(values).any() or part.select(pl.col(columns).is_null().any()).row(0).count(True):
+            raise LogFormatError(name, f"{sensor}: a record without a number in {', '.join(columns)}")
+        back = np.flatnonzero(np.diff(ns) < 0)
+        if back.size:
+            if not sort:
+                raise LogFormatError(name, f"{sensor}: time goes backwards at its record {int(back[0]) + 1}; "
+                                     "open with sort=True to reorder")
+            order = np.argsort(ns, kind="stable")
+            ns, values = ns[order], values[order]
+        return _Stream(ns, values)
+
+    meta_rows = rows("Metadata")
+    info = {k: str(v) for k, v in meta_rows.row(0, named=True).items() if v is not None} if meta_rows.height else {}
+    return stream, info
 
 
 def acceleration_sign(platform: str, standardised: bool) -> float:
@@ -84,22 +150,23 @@ def acceleration_sign(platform: str, standardised: bool) -> float:
 
 
 def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, gap_periods: float = 2.0) -> Recording:
-    """Read a Sensor Logger export (folder, zip, or its Gyroscope.csv's folder)."""
-    bundle = Bundle(path)
-    gyro_member = bundle.find("Gyroscope.csv")
-    if gyro_member is None:
-        raise LogFormatError(path, "no Gyroscope.csv in the export")
-
-    def stream(basename: str, columns: list[str]) -> _Stream | None:
-        member = bundle.find(basename)
-        return None if member is None else _Stream(bundle, member, columns, sort)
-
-    gyro = _Stream(bundle, gyro_member, _XYZ, sort)
-    if len(gyro.ns) == 0:
-        raise LogFormatError(bundle.label(gyro_member), "no data rows")
+    """Read a Sensor Logger export (folder, zip, its Gyroscope.csv's folder, or the JSON export file)."""
+    if os.path.isfile(path) and not zipfile.is_zipfile(path) and _is_json_file(path):
+        stream, info = _json_export(path, sort)
+        where = str(path)
+    else:
+        bundle = Bundle(path)
+        stream, info = _csv_export(bundle, sort)
+        gyro_member = bundle.find("Gyroscope.csv")
+        if gyro_member is None:
+            raise LogFormatError(path, "no Gyroscope.csv in the export")
+        where = bundle.label(gyro_member)
+    gyro = stream("Gyroscope", _XYZ)
+    if gyro is None or len(gyro.ns) == 0:
+        raise LogFormatError(where, "no gyroscope data")
     ns0 = int(gyro.ns[0])
     t = gyro.times(ns0)
-    platform, device = _platform(bundle)
+    platform, device = info.get("platform", ""), info.get("device name", "")
     ios = platform.strip().lower() == "ios"
     notes = []
     streams = [gyro]
@@ -109,22 +176,22 @@ def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, g
         return interpolate_linear(t, s.times(ns0), s.values, gap_periods=gap_periods)
 
     acc = None
-    total = stream("TotalAcceleration.csv", _XYZ)
+    total = stream("TotalAcceleration", _XYZ)
     if total is not None:
         acc = onto_gyro(total)
     else:
-        user, gravity = stream("Accelerometer.csv", _XYZ), stream("Gravity.csv", _XYZ)
+        user, gravity = stream("Accelerometer", _XYZ), stream("Gravity", _XYZ)
         if user is not None and gravity is not None:
             acc = onto_gyro(user) + onto_gyro(gravity)
-            notes.append("acc = Accelerometer + Gravity (no TotalAcceleration.csv)")
+            notes.append("acc = Accelerometer + Gravity (no TotalAcceleration)")
         elif user is not None:
-            notes.append("Accelerometer.csv excludes gravity and there is no Gravity.csv: acc not used")
+            notes.append("Accelerometer excludes gravity and there is no Gravity: acc not used")
     if acc is not None and acceleration_sign(platform, standardised) < 0.0:
         acc = -acc
         notes.append("iOS acceleration negated to the Android/imutrack sign (standardised=False)")
-    mag_stream = stream("Magnetometer.csv", _XYZ)
+    mag_stream = stream("Magnetometer", _XYZ)
     mag = onto_gyro(mag_stream) if mag_stream is not None else None
-    orientation = stream("Orientation.csv", _QUAT)
+    orientation = stream("Orientation", _QUAT)
     reference = None
     if orientation is not None:
         streams.append(orientation)
@@ -143,3 +210,8 @@ def read_sensorlogger(path, *, standardised: bool = False, sort: bool = False, g
     if reference is not None:
         meta["reference_frame"] = "ENU" if not ios else "iOS attitude frame as exported (not verified ENU)"
     return Recording(SampleBatch(t, gyro.values, acc, mag), reference, None, meta, "sensorlogger")
+
+
+def _is_json_file(path) -> bool:
+    with open(path, "rb") as f:
+        return is_sensorlogger_json_head(f.read(4096))

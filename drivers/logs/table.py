@@ -54,10 +54,11 @@ class Table:
         """Column j as stripped strings (N,)."""
         return np.char.strip(self.cells[:, j]) if len(self) else np.zeros(0, dtype=str)
 
-    def floats(self, j: int, *, allow_empty: bool = True) -> np.ndarray:
+    def floats(self, j: int, *, allow_empty: bool = True, finite: bool = True) -> np.ndarray:
         """Column j as float64 (N,); an empty field is NaN when allowed, else an error.
 
-        Text, and non-finite literals such as 'nan' or 'inf', are errors naming the line.
+        Text is an error naming the line; so are non-finite literals such as 'nan' or 'inf',
+        unless ``finite=False`` (then they are returned as they read).
         """
         cells = self.text(j)
         if self.decimal == ",":
@@ -70,7 +71,7 @@ class Table:
         except ValueError:
             self._fail(j, _first_unparsable(cells, float), "is not a number")
         bad = ~np.isfinite(values) & ~empty
-        if bad.any():
+        if finite and bad.any():
             self._fail(j, int(np.argmax(bad)), "is not a finite number")
         return values
 

@@ -6,7 +6,7 @@ import signal
 import sys
 import threading
 
-__all__ = ["Progress", "stop_on_signals"]
+__all__ = ["progress_bar", "stop_on_signals"]
 
 
 def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> None:
@@ -19,27 +19,12 @@ def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> N
         timer.start()
 
 
-class Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+def progress_bar(total: int, description: str, stream=None):
+    """One tqdm progress bar of ``total`` steps on stderr, drawn only when stderr is a terminal.
 
-    WIDTH = 30
+    tqdm is imported here, when a command that shows progress runs (not at start-up)."""
+    from tqdm import tqdm
 
-    def __init__(self, label: str, total: int, stream=sys.stderr) -> None:
-        self.label = label
-        self.total = max(1, total)
-        self.stream = stream
-        self.enabled = stream.isatty()
-        self._shown = -1
-
-    def update(self, done: int) -> None:
-        if not self.enabled:
-            return
-        percent = min(100, 100 * done // self.total)
-        if percent == self._shown:
-            return
-        self._shown = percent
-        filled = self.WIDTH * percent // 100
-        self.stream.write(f"\r{self.label:12s} [{'#' * filled}{'.' * (self.WIDTH - filled)}] {percent:3d}%")
-        if percent == 100:
-            self.stream.write("\n")
-        self.stream.flush()
+    stream = sys.stderr if stream is None else stream
+    return tqdm(total=total, desc=description, file=stream, disable=not stream.isatty(), leave=False,
+                bar_format="{desc:<28.28} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")

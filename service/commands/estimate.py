@@ -1,53 +1,64 @@
-"""imutrack estimate: the orientation of every sample of a whole log, as fast as possible.
+"""imutrack estimate: the orientation of every sample of whole logs, at the speed of reading them.
 
     imutrack estimate session.csv -o orientation.csv [--euler] [--bias] [--flags]
-    imutrack estimate trial.hdf5 -o est.csv --compare [--plot est.png]
-    imutrack estimate trial.hdf5 -o est.csv --offline     # acausal: uses future samples too
-    imutrack estimate trial.hdf5 --compare --params tuned.toml   # FusionParams from a file
+    imutrack estimate session.csv -o orientation.parquet           # or --output-format parquet
+    imutrack estimate bags/run1.bag --topic /imu/data --compare     # ROS 1 bag, ROS 2 bag folder / .db3 / .mcap
+    imutrack estimate 'archive/*.csv' -o results/ -j 2              # many logs: one output each, a summary table
+    imutrack estimate trial.hdf5 --compare --json                   # a machine-readable report on stdout
+    imutrack estimate trial.hdf5 -o est.csv --offline               # acausal: uses future samples too
 
-The output CSV has '#' metadata lines, then the header ``t_s,qw,qx,qy,qz`` (+ Euler
-angles in degrees, gyro bias in rad/s, flags), one row per input sample; the
-quaternion is sensor-to-earth (ENU in marg mode), written with 17 significant digits.
+The outputs are described in estimate_job.py. ``--compare`` (logs that carry a reference
+orientation: BROAD, EuRoC ground truth, a phone's or a ROS message's own orientation, a simulator
+log) reports the BROAD error metric: RMS of the total, heading and inclination error angles in
+degrees over the samples where the reference is valid. In gyro mode nothing is absolute, so the
+estimate is aligned to the reference at its first valid sample.
 
-``--compare`` (logs that carry a reference orientation: BROAD, EuRoC ground truth, a
-phone's own orientation, a simulator log) prints the BROAD error metric: RMS of the
-total, heading and inclination error angles in degrees over the samples where the
-reference is valid. In gyro mode nothing is absolute, so the estimate is aligned to
-the reference at its first valid sample (the figure the BROAD README quotes for
-gyroscope-only integration).
+Several logs (globs, folders, several arguments) run in ``-j N`` worker processes; a log that fails is
+reported in the summary and the others go on; the exit status is 2 if any failed. A progress bar on
+stderr (only on a terminal) goes over the whole run: reading, estimating and writing each file.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+import os
 import sys
 
-import numpy as np
-
-from imutrack.errors import ImutrackError, LogFormatError, UsageError, require
-from imutrack.orientation import quaternion as quat
-from imutrack.orientation.fusion import MODES, FusionParams, fuse
-from imutrack.orientation.metrics import error_angles, rmse_deg
+from imutrack.errors import ImutrackError, UsageError
 
 from ..params_file import load_params
-from .common import Progress
+from .common import progress_bar
+from .estimate_job import OUTPUT_FORMATS, PHASES, Job, estimate_recording, run_job
+from .inputs import expand_logs, output_format_of, plan_outputs
 
-__all__ = ["add_parser", "estimate_recording"]
+__all__ = ["add_parser", "estimate_recording", "run"]
 
-#: Rows formatted and written per chunk (the progress bar advances per chunk).
-_CHUNK = 50_000
+#: The estimator modes, as orientation.fusion.MODES (listed here so that --help imports no numba).
+_MODES = ("auto", "gyro", "imu", "marg")
 
 
 def add_parser(commands) -> None:
-    est = commands.add_parser("estimate", help="estimate the orientation of a whole log, offline")
-    est.add_argument("log", help="log file or export folder "
-                     "(imutrack CSV, BROAD, EuRoC, Sensor Logger, phyphox, x-io, raw capture)")
-    est.add_argument("--output", "-o", metavar="OUT", help="CSV to write (t_s, qw, qx, qy, qz, ...)")
+    est = commands.add_parser("estimate", help="estimate the orientation of whole logs, offline")
+    est.add_argument("logs", nargs="+", metavar="LOG",
+                     help="log files, export folders or bags (imutrack CSV/Parquet, BROAD, EuRoC, Sensor Logger "
+                     "CSV/zip/JSON, phyphox, x-io, ROS bag, raw capture); quoted globs and folders of logs expand")
+    est.add_argument("--output", "-o", metavar="OUT",
+                     help="file to write (t_s, qw, qx, qy, qz, ...); with several logs a folder (one file each)")
+    est.add_argument("--output-format", choices=OUTPUT_FORMATS, default=None,
+                     help="csv or parquet (default: from the extension of OUT, else csv)")
+    est.add_argument("--jobs", "-j", type=int, default=1, metavar="N",
+                     help="worker processes for several logs (default 1)")
+    est.add_argument("--json", action="store_true", help="print the report (files, samples, errors) as JSON")
     est.add_argument("--format", default=None, help="force the log format instead of recognising it")
     est.add_argument("--protocol", default=None, help="raw serial capture: the protocol its bytes are in")
     est.add_argument("--rate", type=float, default=None,
                      help="raw capture of a protocol without device time: its rate, Hz")
-    est.add_argument("--mode", default="auto", choices=MODES,
+    est.add_argument("--topic", default=None, help="ROS bag: the sensor_msgs/Imu topic (default: the only one)")
+    est.add_argument("--mag-topic", default=None,
+                     help="ROS bag: the sensor_msgs/MagneticField topic (default: the only one, if any)")
+    est.add_argument("--mode", default="auto", choices=_MODES,
                      help="estimator mode (default: auto, from the sensors in the log)")
     est.add_argument("--params", metavar="FILE",
                      help="estimator parameters: a JSON or TOML file of FusionParams names and values")
@@ -55,133 +66,147 @@ def add_parser(commands) -> None:
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
     est.add_argument("--flags", action="store_true", help="add rest, mag_disturbed, acc_rejected (0/1)")
-    est.add_argument("--compare", action="store_true", help="print the error against the log's reference orientation")
+    est.add_argument("--compare", action="store_true", help="report the error against the log's reference orientation")
     est.add_argument("--plot", metavar="PNG",
-                     help="with --compare: save a plot of estimate and reference (needs matplotlib)")
+                     help="with --compare and one log: save a plot of estimate and reference (needs matplotlib)")
     est.set_defaults(run=run)
 
 
-def estimate_recording(recording, mode: str = "auto", offline: bool = False, align_to_reference: bool = False,
-                       params: FusionParams | None = None):
-    """(q (N, 4), FusionResult) for a Recording; gyro mode aligned to the first valid reference if asked."""
-    result = fuse(recording.batch, params, mode=mode, offline=offline)
-    q = result.q
-    if align_to_reference and result.mode == "gyro" and recording.reference is not None:
-        k = _first_valid_reference(recording)
-        # q_k = q0 P_k with P the gyro product; choose q0' so that q'_k = r_k: q' = r_k q_k* q.
-        q = quat.multiply(quat.multiply(recording.reference[k], quat.conjugate(q[k])), q)
-    return q, result
+def _jobs(args: argparse.Namespace) -> tuple[list[Job], list[str], bool]:
+    logs, skipped, expanded = expand_logs(args.logs)
+    if not logs:
+        raise UsageError(f"no logs among {', '.join(args.logs)}")
+    many = len(logs) > 1 or expanded
+    if args.plot and many:
+        raise UsageError("--plot takes one log")
+    fmt = output_format_of(args.output, args.output_format)
+    outputs = plan_outputs(logs, args.output, fmt, many)
+    params = None if args.params is None else load_params(args.params)
+    given = (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate), ("topic", args.topic),
+             ("mag_topic", args.mag_topic))
+    options = {k: v for k, v in given if v is not None}
+    jobs = [Job(log, out, fmt, options, args.mode, args.offline, params, args.params, args.euler, args.bias,
+                args.flags, args.compare, args.plot) for log, out in zip(logs, outputs)]
+    return jobs, skipped, many
 
 
-def _first_valid_reference(recording) -> int:
-    """Index of the first sample with a reference orientation (whether or not it is scored)."""
-    valid = np.all(np.isfinite(recording.reference), axis=1)
-    if not valid.any():
-        raise UsageError("the log's reference orientation has no valid sample")
-    return int(np.argmax(valid))
+def _worker_setup(threads: int) -> None:
+    """In each worker process, before polars is imported: share the cores instead of each taking all."""
+    os.environ["POLARS_MAX_THREADS"] = str(threads)
 
 
-def _reference_mask(recording) -> np.ndarray:
-    valid = np.all(np.isfinite(recording.reference), axis=1)
-    if recording.reference_valid is not None:
-        valid &= recording.reference_valid
-    return valid
-
-
-def _write(path: str, recording, q: np.ndarray, result, args) -> None:
-    columns = ["t_s", "qw", "qx", "qy", "qz"]
-    blocks = [recording.batch.t[:, None], q]
-    if args.euler:
-        columns += ["yaw_deg", "pitch_deg", "roll_deg"]
-        blocks.append(np.degrees(quat.to_euler_zyx(q)))
-    if args.bias:
-        columns += ["bias_x_rad_s", "bias_y_rad_s", "bias_z_rad_s"]
-        blocks.append(result.bias)
-    if args.flags:
-        columns += ["rest", "mag_disturbed", "acc_rejected"]
-        blocks.append(np.stack([result.rest, result.mag_disturbed, result.acc_rejected], axis=1).astype(np.float64))
-    table = np.hstack(blocks)
-    formats = ["%.17g"] * table.shape[1]
-    if args.flags:
-        formats[-3:] = ["%d"] * 3
-    header = (
-        f"# imutrack estimate of {args.log}\n"
-        f"# mode: {result.mode}{' (offline)' if args.offline else ''}\n"
-        f"# frame: {result.frame}\n"
-        + (f"# params: {args.params}\n" if args.params else "")
-        + "# quaternion: (w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees\n"
-        + ",".join(columns)
-        + "\n"
-    )
-    row = ",".join(formats) + "\n"
-    progress = Progress("writing", len(table))
+def _run_all(jobs: list[Job], workers: int) -> list[dict]:
+    """Every job's summary row, in the order of ``jobs``; one progress bar over all their phases."""
+    bar = progress_bar(len(jobs) * len(PHASES), "estimate")
     try:
-        with open(path, "w", encoding="ascii", newline="\n") as out:
-            out.write(header)
-            for start in range(0, len(table), _CHUNK):
-                chunk = table[start : start + _CHUNK]
-                # One %-format of the whole chunk: no per-row Python call.
-                out.write((row * len(chunk)) % tuple(chunk.ravel().tolist()))
-                progress.update(start + len(chunk))
-    except OSError as exc:
-        raise ImutrackError(f"{path}: {exc.strerror or exc}") from None
+        if workers <= 1 or len(jobs) == 1:
+            rows: list[dict] = []
+            for job in jobs:
+                bar.set_description_str(os.path.basename(job.log.rstrip("/")))
+                row = run_job(job, lambda phase: bar.update(1))
+                bar.update(len(PHASES) * (len(rows) + 1) - bar.n)  # the phases a failure skipped
+                rows.append(row)
+            return rows
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        workers = min(workers, len(jobs))
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        done: dict[int, dict] = {}
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=_worker_setup, initargs=(threads,)) as pool:
+            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
+            for future in as_completed(futures):
+                done[futures[future]] = future.result()
+                bar.update(len(PHASES))
+        return [done[k] for k in range(len(jobs))]
+    finally:
+        bar.close()
 
 
-def _compare(recording, q: np.ndarray, result, args) -> None:
-    if recording.reference is None:
-        raise UsageError(f"{args.log}: this log carries no reference orientation to compare with")
-    valid = _reference_mask(recording)
-    errors = error_angles(q, recording.reference)
-    total, heading, inclination = (rmse_deg(a, valid) for a in (errors.total, errors.heading, errors.inclination))
-    print(f"{args.log}: {int(valid.sum())} samples compared, mode {result.mode}{' offline' if args.offline else ''}")
-    print(f"  RMSE total {total:.3f} deg, heading {heading:.3f} deg, inclination {inclination:.3f} deg")
-    if result.mode == "imu":
-        print("  (imu mode: heading is relative to the start, so compare the inclination)")
-    if args.plot:
-        _plot(args.plot, recording, q, errors, valid)
+def _fmt(value, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
 
 
-def _plot(path: str, recording, q, errors, valid) -> None:
-    matplotlib = require("matplotlib", "plot", "--plot")
-    matplotlib.use("Agg")  # no display: before pyplot is imported
-    plt = require("matplotlib.pyplot", "plot", "--plot")
-    t = recording.batch.t - recording.batch.t[0]
-    est = np.degrees(quat.to_euler_zyx(q))
-    ref = np.degrees(quat.to_euler_zyx(np.where(np.isfinite(recording.reference), recording.reference, 1.0)))
-    ref[~np.all(np.isfinite(recording.reference), axis=1)] = np.nan
-    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 9))
-    for ax, k, name in zip(axes, range(3), ("yaw", "pitch", "roll")):
-        ax.plot(t, ref[:, k], label="reference", lw=1)
-        ax.plot(t, est[:, k], label="estimate", lw=1)
-        ax.set_ylabel(f"{name} (deg)")
-    axes[0].legend(loc="upper right")
-    for name, angle in (("total", errors.total), ("heading", errors.heading), ("inclination", errors.inclination)):
-        axes[3].plot(t, np.where(valid, np.degrees(angle), np.nan), label=name, lw=1)
-    axes[3].set_ylabel("error (deg)")
-    axes[3].set_xlabel("time (s)")
-    axes[3].legend(loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    print(f"  plot saved to {path}")
+def _summary(rows: list[dict], skipped: list[str], compare: bool) -> None:
+    """The summary table of several logs, on stdout."""
+    name_width = min(48, max(4, *(len(r["file"]) for r in rows)))
+    head = f"{'file':<{name_width}} {'samples':>9} {'mode':<12} {'duration_s':>10}"
+    if compare:
+        head += f" {'total_deg':>9} {'heading_deg':>11} {'incl_deg':>8}"
+    print(head + "  result")
+    for r in rows:
+        line = f"{r['file'][-name_width:]:<{name_width}} {_fmt(r['samples']):>9} {_fmt(r['mode']):<12} " \
+               f"{_fmt(r['duration_s'], 1):>10}"
+        if compare:
+            c = r["compare"] or {}
+            line += f" {_fmt(c.get('rmse_total_deg')):>9} {_fmt(c.get('rmse_heading_deg')):>11} " \
+                    f"{_fmt(c.get('rmse_inclination_deg')):>8}"
+        if r["error"]:
+            result = "FAILED: " + r["error"]
+        else:
+            result = r["output"] or "ok"
+            if compare and r["compare"] is None:
+                result += " (no reference)"
+        print(f"{line}  {result}")
+    failed = sum(1 for r in rows if r["error"])
+    print(f"{len(rows)} logs, {len(rows) - failed} done, {failed} failed"
+          + (f"; {len(skipped)} entries skipped (not logs): {', '.join(skipped[:5])}" if skipped else ""))
+
+
+def _report_one(row: dict, job: Job) -> None:
+    """What one log prints: as before several logs existed (written-to line on stderr, compare on stdout)."""
+    if row["error"]:
+        raise ImutrackError(row["error"])
+    if row["skipped_rows"] or row["missing_readings"]:
+        print(f"imutrack estimate: {job.log}: {'; '.join(row['notes'])}", file=sys.stderr)
+    if job.output:
+        print(f"imutrack estimate: {row['samples']} samples, mode {row['mode']}, written to {job.output}",
+              file=sys.stderr)
+    if job.compare:
+        c = row["compare"]
+        if c is None:
+            raise UsageError(f"{job.log}: this log carries no reference orientation to compare with")
+        print(f"{job.log}: {c['samples']} samples compared, mode {row['mode']}")
+        print(f"  RMSE total {c['rmse_total_deg']:.3f} deg, heading {c['rmse_heading_deg']:.3f} deg, "
+              f"inclination {c['rmse_inclination_deg']:.3f} deg")
+        if row["mode"].startswith("imu"):
+            print("  (imu mode: heading is relative to the start, so compare the inclination)")
+        if job.plot:
+            print(f"  plot saved to {job.plot}")
 
 
 def run(args: argparse.Namespace) -> int:
-    from imutrack.drivers.logs import open_log
-
     if not args.output and not args.compare:
-        raise UsageError("nothing to do: give --output OUT.csv and/or --compare")
+        raise UsageError("nothing to do: give --output OUT and/or --compare")
     if args.plot and not args.compare:
         raise UsageError("--plot goes with --compare")
-    params = None if args.params is None else load_params(args.params)
-    given = (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate))
-    options = {k: v for k, v in given if v is not None}
-    recording = open_log(args.log, **options)
-    if len(recording) == 0:
-        raise LogFormatError(args.log, "no samples")
-    q, result = estimate_recording(recording, args.mode, args.offline, align_to_reference=args.compare, params=params)
-    if args.output:
-        _write(args.output, recording, q, result, args)
-        print(f"imutrack estimate: {len(q)} samples, mode {result.mode}, written to {args.output}", file=sys.stderr)
-    if args.compare:
-        _compare(recording, q, result, args)
-    return 0
+    if args.jobs < 1:
+        raise UsageError("--jobs must be at least 1")
+    jobs, skipped, many = _jobs(args)
+    rows = _run_all(jobs, args.jobs)
+    failed = sum(1 for r in rows if r["error"])
+    if args.json:
+        print(json.dumps(_json_safe({"files": rows, "skipped": skipped, "failed": failed}), indent=2,
+                         allow_nan=False))
+        return 2 if failed else 0
+    if not many:
+        _report_one(rows[0], jobs[0])
+        return 0
+    _summary(rows, skipped, args.compare)
+    return 2 if failed else 0
+
+
+def _json_safe(value):
+    """``value`` with every non-finite float (an RMSE over no valid sample) as None, numpy scalars as numbers."""
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if hasattr(value, "item"):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

@@ -3,15 +3,17 @@
     imutrack simulate --protocol witmotion --pty      # prints the pty's path, streams at the real rate
     imutrack simulate --protocol imutrack > bytes.txt # the same bytes on stdout
     imutrack simulate --output sim.csv --duration 60  # a log with the ground truth, as fast as possible
+    imutrack simulate --output sim.parquet            # the same log as Parquet (by the extension)
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import threading
 
-from imutrack.errors import UsageError
+from imutrack.errors import ImutrackError, UsageError
 from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
@@ -32,7 +34,8 @@ def add_parser(commands) -> None:
                      help="seconds of simulated time (default: until stopped; 60 for --output)")
     target = sim.add_mutually_exclusive_group()
     target.add_argument("--pty", action="store_true", help="create a pseudo-terminal and stream the device onto it")
-    target.add_argument("--output", "-o", metavar="LOG", help="write an imutrack CSV log with the ground truth")
+    target.add_argument("--output", "-o", metavar="LOG",
+                        help="write an imutrack log with the ground truth (CSV, or Parquet for .parquet)")
     sim.add_argument("--link", metavar="PATH",
                      help="with --pty: also keep a symlink PATH to the pty (as /dev/serial/by-id does)")
     sim.add_argument("--protocol", default="imutrack", help="wire protocol for --pty and stdout (default: imutrack)")
@@ -71,17 +74,40 @@ def _serial_url(path: str, protocol: str, options: dict, rate_hz: float) -> str:
 
 
 def _write_log(source: SimSource, path: str, duration: float) -> int:
-    from imutrack.drivers.logs import CsvLogWriter
+    import numpy as np
 
-    batch, truth = source.imu.generate(duration)
+    from imutrack.drivers.logs import CsvLogWriter, write_parquet_log
+    from imutrack.orientation.sample import SampleBatch
+
     metadata = {
         "device": "imutrack simulator",
         "rate_hz": source.rate_hz,
         "notes": f"profile={source.profile_name} seed={source.seed}; ref_q* = ground truth, sensor-to-ENU",
     }
-    with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True) as writer:
-        writer.write_batch(batch, truth.q)
-    print(f"imutrack simulate: wrote {len(batch)} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}",
+    written = 0
+    try:
+        if path.lower().endswith((".parquet", ".pq")):
+            parts = list(source.imu.batches(duration))
+            batches, truths = [p[0] for p in parts], [p[1] for p in parts]
+
+            def joined(name: str):
+                blocks = [getattr(b, name) for b in batches]
+                return np.concatenate(blocks) if blocks and blocks[0] is not None else None
+
+            batch = SampleBatch(joined("t") if batches else np.zeros(0), joined("gyr") if batches else np.zeros((0, 3)),
+                                joined("acc"), joined("mag"))
+            reference = np.concatenate([t.q for t in truths]) if truths else np.zeros((0, 4))
+            written = write_parquet_log(path, batch, reference, metadata)
+        else:
+            # Flushed (and fsync'ed) once at the end: the whole file is written in one go anyway.
+            with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True, flush_rows=1 << 62,
+                              flush_interval_s=math.inf) as writer:
+                for batch, truth in source.imu.batches(duration):
+                    writer.write_batch(batch, truth.q)
+                written = writer.rows_written
+    except OSError as exc:
+        raise ImutrackError(f"{path}: {exc.strerror or exc}") from None
+    print(f"imutrack simulate: wrote {written} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}",
           file=sys.stderr)
     return 0
 

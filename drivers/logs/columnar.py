@@ -1,0 +1,93 @@
+"""Tables of numeric columns to and from bytes at C speed: CSV rows and Parquet files, through polars.
+
+polars is imported on first use (the command line starts without it). It parses decimal text
+correctly rounded (so a float written with its shortest repr reads back bit for bit) and writes
+floats in their shortest round-trip form; NaN is written as an empty CSV field / a Parquet null, and
+both read back as NaN.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from typing import Any
+
+import numpy as np
+
+__all__ = ["csv_rows", "read_csv_rows", "write_parquet", "read_parquet", "CsvParseError"]
+
+
+class CsvParseError(ValueError):
+    """The text is not plain numbers in the expected shape (the caller then finds and names the problem)."""
+
+
+def _frame(columns: dict[str, np.ndarray]) -> Any:
+    import polars as pl
+
+    series = []
+    for name, values in columns.items():
+        values = np.asarray(values)
+        s = pl.Series(name, values)
+        if values.dtype.kind == "f":
+            s = s.fill_nan(None)  # NaN -> null: an empty CSV field, a Parquet null
+        series.append(s)
+    return pl.DataFrame(series)
+
+
+def csv_rows(columns: dict[str, np.ndarray]) -> bytes:
+    """The rows of ``columns`` (equal lengths) as CSV text without a header: shortest round-trip
+    floats, integers as integers, NaN as an empty field, every row ending in a newline."""
+    if not columns or len(next(iter(columns.values()))) == 0:
+        return b""
+    out = io.BytesIO()
+    _frame(columns).write_csv(out, include_header=False, line_terminator="\n")
+    return out.getvalue()
+
+
+def read_csv_rows(data: bytes, header: list[str], skip_lines: int, integer: frozenset[str] = frozenset()
+                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Parse ``data`` after its first ``skip_lines`` lines and the header line: plain numbers, ``len(header)``
+    fields a row, empty fields allowed; no quoting, no comments. Returns ({name: float64 (or int64 for
+    ``integer`` names) array}, {name: bool array where the field was empty}). CsvParseError otherwise."""
+    import polars as pl
+
+    schema = {c: (pl.Int64 if c in integer else pl.Float64) for c in header}
+    try:
+        frame = pl.read_csv(data, has_header=True, skip_rows=skip_lines, schema=schema, quote_char=None,
+                            raise_if_empty=False)
+    except (pl.exceptions.PolarsError, ValueError) as exc:
+        raise CsvParseError(str(exc).split("\n", 1)[0]) from None
+    empty = {c: frame[c].is_null().to_numpy() for c in header if frame[c].null_count()}
+    values = {}
+    for c in header:
+        s = frame[c]
+        values[c] = s.to_numpy() if c in integer else s.fill_null(np.nan).to_numpy()
+    return values, empty
+
+
+def write_parquet(path, columns: dict[str, np.ndarray], metadata: dict[str, str]) -> None:
+    """Write ``columns`` to a Parquet file with ``metadata`` as its key-value metadata (NaN -> null)."""
+    _frame(columns).write_parquet(os.fspath(path), metadata=dict(metadata), statistics=False)
+
+
+def read_parquet(path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, str]]:
+    """({name: numeric column as float64, or int64 for integer columns}, {name: null mask}, key-value metadata).
+
+    Columns that are not numbers (text, dates) are left out."""
+    import polars as pl
+
+    name = os.fspath(path)
+    frame = pl.read_parquet(name)
+    meta = pl.read_parquet_metadata(name)
+    values, nulls = {}, {}
+    for c in frame.columns:
+        s = frame[c]
+        if s.dtype.is_integer():
+            values[c] = s.to_numpy() if not s.null_count() else s.cast(pl.Float64).fill_null(np.nan).to_numpy()
+        elif s.dtype.is_float():
+            values[c] = s.cast(pl.Float64).fill_null(np.nan).to_numpy()
+        else:
+            continue
+        if s.null_count():
+            nulls[c] = s.is_null().to_numpy()
+    return values, nulls, {str(k): str(v) for k, v in meta.items()}

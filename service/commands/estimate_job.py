@@ -1,0 +1,189 @@
+"""One log through ``imutrack estimate``: read, estimate, write, compare; a summary row of the result.
+
+``run_job(job)`` is what a worker process runs for each file (so it and ``Job`` are picklable
+top-level names); it raises nothing a user can cause: an ImutrackError becomes the row's ``error``.
+
+Output (one row per input sample): ``t_s, qw, qx, qy, qz`` (quaternion w, x, y, z, sensor-to-earth;
+ENU in marg mode), with ``--euler`` ``yaw_deg, pitch_deg, roll_deg`` (intrinsic ZYX, degrees), with
+``--bias`` ``bias_x_rad_s ..`` (rad/s), with ``--flags`` ``rest, mag_disturbed, acc_rejected`` (0/1).
+CSV: '#' lines (source log, mode, frame, params, conventions, units), the header, the rows, floats in
+their shortest round-trip form (read back bit for bit). Parquet: the same columns, the same facts as
+key-value metadata (``units`` a JSON object of column -> unit). Both hold the same numbers bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from imutrack.errors import ImutrackError, LogFormatError, require
+from imutrack.orientation import quaternion as quat
+from imutrack.orientation.fusion import FusionParams, fuse
+from imutrack.orientation.metrics import error_angles, rmse_deg
+
+__all__ = ["Job", "run_job", "estimate_recording", "OUTPUT_FORMATS", "PHASES"]
+
+OUTPUT_FORMATS = ("csv", "parquet")
+#: The steps of one file, each one step of the progress bar.
+PHASES = ("reading", "estimating", "writing")
+_UNITS = {"t_s": "s", "qw": "1", "qx": "1", "qy": "1", "qz": "1", "yaw_deg": "deg", "pitch_deg": "deg",
+          "roll_deg": "deg", "bias_x_rad_s": "rad/s", "bias_y_rad_s": "rad/s", "bias_z_rad_s": "rad/s",
+          "rest": "0/1", "mag_disturbed": "0/1", "acc_rejected": "0/1"}
+
+
+@dataclass
+class Job:
+    """What to do with one log: ``output`` None for none; ``read_options`` go to open_log."""
+
+    log: str
+    output: str | None = None
+    output_format: str = "csv"
+    read_options: dict = field(default_factory=dict)
+    mode: str = "auto"
+    offline: bool = False
+    params: FusionParams | None = None
+    params_file: str | None = None
+    euler: bool = False
+    bias: bool = False
+    flags: bool = False
+    compare: bool = False
+    plot: str | None = None
+
+
+def estimate_recording(recording, mode: str = "auto", offline: bool = False, align_to_reference: bool = False,
+                       params: FusionParams | None = None):
+    """(q (N, 4), FusionResult) for a Recording; gyro mode aligned to the first valid reference if asked."""
+    result = fuse(recording.batch, params, mode=mode, offline=offline)
+    q = result.q
+    if align_to_reference and result.mode == "gyro" and recording.reference is not None:
+        valid = np.all(np.isfinite(recording.reference), axis=1)
+        if valid.any():
+            k = int(np.argmax(valid))
+            # q_k = q0 P_k with P the gyro product; choose q0' so that q'_k = r_k: q' = r_k q_k* q.
+            q = quat.multiply(quat.multiply(recording.reference[k], quat.conjugate(q[k])), q)
+    return q, result
+
+
+def _reference_mask(recording) -> np.ndarray:
+    valid = np.all(np.isfinite(recording.reference), axis=1)
+    if recording.reference_valid is not None:
+        valid &= recording.reference_valid
+    return valid
+
+
+def _table(recording, q: np.ndarray, result, job: Job) -> dict[str, np.ndarray]:
+    columns = {"t_s": recording.batch.t, "qw": q[:, 0], "qx": q[:, 1], "qy": q[:, 2], "qz": q[:, 3]}
+    if job.euler:
+        euler = np.degrees(quat.to_euler_zyx(q))
+        columns.update(yaw_deg=euler[:, 0], pitch_deg=euler[:, 1], roll_deg=euler[:, 2])
+    if job.bias:
+        columns.update(bias_x_rad_s=result.bias[:, 0], bias_y_rad_s=result.bias[:, 1], bias_z_rad_s=result.bias[:, 2])
+    if job.flags:
+        columns.update(rest=result.rest, mag_disturbed=result.mag_disturbed, acc_rejected=result.acc_rejected)
+    return {k: np.ascontiguousarray(v, dtype=np.uint8 if v.dtype == bool else v.dtype) for k, v in columns.items()}
+
+
+def _facts(job: Job, result) -> dict[str, str]:
+    facts = {"estimate_of": job.log, "mode": f"{result.mode}{' (offline)' if job.offline else ''}",
+             "frame": result.frame}
+    if job.params_file:
+        facts["params"] = job.params_file
+    facts["quaternion"] = "(w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees"
+    return facts
+
+
+def _write(job: Job, columns: dict[str, np.ndarray], facts: dict[str, str]) -> None:
+    from imutrack.drivers.logs.columnar import csv_rows, write_parquet
+
+    assert job.output is not None
+    units = {c: _UNITS[c] for c in columns}
+    try:
+        if job.output_format == "parquet":
+            write_parquet(job.output, columns, {**facts, "units": json.dumps(units)})
+            return
+        lines = [f"# imutrack estimate of {facts['estimate_of']}"]
+        lines += [f"# {k}: {v}" for k, v in facts.items() if k != "estimate_of"]
+        lines.append("# units: " + ", ".join(f"{c} {u}" for c, u in units.items()))
+        with open(job.output, "wb") as out:
+            out.write(("\n".join(lines) + "\n" + ",".join(columns) + "\n").encode())
+            out.write(csv_rows(columns))
+    except OSError as exc:
+        raise ImutrackError(f"{job.output}: {exc.strerror or exc}") from None
+
+
+def _compare(recording, q: np.ndarray, job: Job) -> dict | None:
+    if recording.reference is None:
+        return None
+    valid = _reference_mask(recording)
+    errors = error_angles(q, recording.reference)
+    if job.plot:
+        _plot(job.plot, recording, q, errors, valid)
+    return {"samples": int(valid.sum()),
+            **{f"rmse_{k}_deg": rmse_deg(getattr(errors, k), valid) for k in ("total", "heading", "inclination")}}
+
+
+def _plot(path: str, recording, q, errors, valid) -> None:
+    matplotlib = require("matplotlib", "plot", "--plot")
+    matplotlib.use("Agg")  # no display: before pyplot is imported
+    plt = require("matplotlib.pyplot", "plot", "--plot")
+    t = recording.batch.t - recording.batch.t[0]
+    est = np.degrees(quat.to_euler_zyx(q))
+    ref = np.degrees(quat.to_euler_zyx(np.where(np.isfinite(recording.reference), recording.reference, 1.0)))
+    ref[~np.all(np.isfinite(recording.reference), axis=1)] = np.nan
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 9))
+    for ax, k, name in zip(axes, range(3), ("yaw", "pitch", "roll")):
+        ax.plot(t, ref[:, k], label="reference", lw=1)
+        ax.plot(t, est[:, k], label="estimate", lw=1)
+        ax.set_ylabel(f"{name} (deg)")
+    axes[0].legend(loc="upper right")
+    for name, angle in (("total", errors.total), ("heading", errors.heading), ("inclination", errors.inclination)):
+        axes[3].plot(t, np.where(valid, np.degrees(angle), np.nan), label=name, lw=1)
+    axes[3].set_ylabel("error (deg)")
+    axes[3].set_xlabel("time (s)")
+    axes[3].legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def run_job(job: Job, advance: Callable[[str], None] | None = None) -> dict:
+    """Estimate one log; the summary row: file, format, samples, mode, duration_s, rate_hz, output,
+    skipped_rows, missing_readings, notes, compare (None, or samples and RMSE total / heading /
+    inclination in degrees), seconds (wall time), error (None, or the one-line message).
+    ``advance(phase)`` is called as each of PHASES ends (the progress bar)."""
+    from imutrack.drivers.logs import open_log
+
+    row: dict = {"file": job.log, "format": None, "samples": None, "mode": None, "duration_s": None,
+                 "rate_hz": None, "output": job.output, "skipped_rows": 0, "missing_readings": 0, "notes": [],
+                 "compare": None, "seconds": None, "error": None}
+    step = advance or (lambda phase: None)
+    start = time.perf_counter()
+    try:
+        recording = open_log(job.log, **job.read_options)
+        step("reading")
+        if len(recording) == 0:
+            raise LogFormatError(job.log, "no samples")
+        meta = recording.metadata
+        t = recording.batch.t
+        row.update(format=recording.format, samples=len(recording), duration_s=float(t[-1] - t[0]),
+                   rate_hz=meta.get("rate_hz"), skipped_rows=int(meta.get("skipped_rows", 0)),
+                   missing_readings=int(meta.get("missing_readings", 0)), notes=list(meta.get("notes", [])))
+        q, result = estimate_recording(recording, job.mode, job.offline, align_to_reference=job.compare,
+                                       params=job.params)
+        row["mode"] = result.mode + (" offline" if job.offline else "")
+        step("estimating")
+        if job.output:
+            _write(job, _table(recording, q, result, job), _facts(job, result))
+        step("writing")
+        if job.compare:
+            row["compare"] = _compare(recording, q, job)
+    except ImutrackError as exc:
+        row["error"] = str(exc)
+    except MemoryError:
+        row["error"] = f"{job.log}: out of memory"
+    row["seconds"] = time.perf_counter() - start
+    return row
