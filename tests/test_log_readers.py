@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import shutil
 import sys
@@ -11,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from imutrack.drivers.logs import open_log
+from imutrack.drivers.logs import LogFormatError, open_log
+from imutrack.drivers.logs.detect import detect_format
 from imutrack.drivers.logs.broad import read_broad
 from imutrack.drivers.logs.euroc import read_euroc
 from imutrack.drivers.logs.phyphox import read_phyphox
@@ -105,6 +107,39 @@ def test_sensorlogger_zip_with_top_folder(tmp_path):
 def test_sensorlogger_single_csv_reads_its_folder():
     rec = open_log(FIXTURES / "sensorlogger_android" / "Gyroscope.csv")
     _check_android(rec)
+
+
+JSON_EXPORT = FIXTURES / "sensorlogger_2023-10-28_13-52-24.json"
+
+
+def test_sensorlogger_json_export_reads_as_its_csv_export():
+    """The JSON export (one array of records, values as strings) holds the CSV export's rows: same numbers."""
+    assert detect_format(JSON_EXPORT) == ("sensorlogger", JSON_EXPORT)
+    rec, csv_rec = open_log(JSON_EXPORT), open_log(FIXTURES / "sensorlogger_android")
+    _check_android(rec)
+    for name in ("t", "gyr", "acc", "mag"):
+        np.testing.assert_array_equal(getattr(rec.batch, name), getattr(csv_rec.batch, name))
+    np.testing.assert_array_equal(rec.reference, csv_rec.reference)
+    assert (rec.metadata["device"], rec.metadata["platform"]) == ("Pixel 7", "android")
+    assert rec.metadata["t0_ns"] == csv_rec.metadata["t0_ns"]
+
+
+def test_sensorlogger_json_out_of_order_and_malformed(tmp_path):
+    records = json.loads(JSON_EXPORT.read_text())
+    gyro = [k for k, r in enumerate(records) if r["sensor"] == "Gyroscope"]
+    records[gyro[0]], records[gyro[1]] = records[gyro[1]], records[gyro[0]]
+    path = tmp_path / "export.json"
+    path.write_text(json.dumps(records))
+    with pytest.raises(LogFormatError, match="Gyroscope: time goes backwards"):
+        open_log(path)
+    np.testing.assert_array_equal(open_log(path, sort=True).batch.gyr, open_log(JSON_EXPORT).batch.gyr)
+    records[gyro[0]]["x"] = "abc"
+    path.write_text(json.dumps(records))
+    with pytest.raises(LogFormatError, match="Gyroscope"):
+        open_log(path)
+    path.write_text('[{"sensor": "Gyroscope", "time": "1", "x": "0.1"')
+    with pytest.raises(LogFormatError, match="export.json"):
+        open_log(path, format="sensorlogger")
 
 
 def _ios_export(folder: Path) -> Path:

@@ -67,7 +67,8 @@ def read_csv_rows(data: bytes, header: list[str], skip_lines: int, integer: froz
 
 def write_parquet(path, columns: dict[str, np.ndarray], metadata: dict[str, str]) -> None:
     """Write ``columns`` to a Parquet file with ``metadata`` as its key-value metadata (NaN -> null)."""
-    _frame(columns).write_parquet(os.fspath(path), metadata=dict(metadata), statistics=False)
+    # lz4: about as small as zstd on these numbers and several times faster to read back.
+    _frame(columns).write_parquet(os.fspath(path), metadata=dict(metadata), statistics=False, compression="lz4")
 
 
 def read_parquet(path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, str]]:

@@ -26,7 +26,7 @@ from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import SampleBatch
 
 from .merge import measured_rate
-from .recording import Recording
+from .recording import Recording, finite_rows
 
 __all__ = ["FORMAT", "VERSION", "SIGNATURE", "GYR", "ACC", "MAG", "REF", "METADATA_KEYS", "UNITS", "columns_for",
            "parse_metadata", "log_columns", "recording_from_columns"]
@@ -94,7 +94,7 @@ def _vector(a: np.ndarray | None, n: int, width: int) -> np.ndarray:
     if a is None:
         return np.full((n, width), np.nan)
     out = np.array(a, dtype=np.float64).reshape(n, width)
-    out[~np.isfinite(out).all(axis=1)] = np.nan
+    out[~finite_rows(out)] = np.nan
     return out
 
 
@@ -107,7 +107,7 @@ def log_columns(columns: list[str], batch: SampleBatch, reference: np.ndarray | 
     writer stores it as missing). ``t_ns`` is the time rounded to int64 nanoseconds.
     """
     n = len(batch)
-    keep = np.isfinite(batch.t) & np.isfinite(batch.gyr).all(axis=1)
+    keep = np.isfinite(batch.t) & finite_rows(batch.gyr)
     groups = {"gyr": (GYR, batch.gyr), "acc": (ACC, batch.acc), "mag": (MAG, batch.mag), "ref": (REF, reference)}
     out: dict[str, np.ndarray] = {}
     if "t_ns" in columns:
@@ -164,16 +164,19 @@ def recording_from_columns(
 
     gyr, acc, mag, ref = group(GYR), group(ACC), group(MAG), group(REF)
     assert gyr is not None
-    keep = np.isfinite(t) & np.isfinite(gyr).all(axis=1)
+    keep = np.isfinite(t) & finite_rows(gyr)
     dropped = n - int(np.count_nonzero(keep))
     missing_readings = 0
     for names, block in ((ACC, acc), (MAG, mag), (REF, ref)):
         if block is None:
             continue
-        bad = ~np.isfinite(block)
-        if literal is not None:
-            bad &= np.column_stack([literal.get(c, np.ones(n, dtype=bool)) for c in names])
-        missing_readings += int(np.count_nonzero(bad.any(axis=1) & keep))
+        bad = ~finite_rows(block)
+        if literal is not None and bad.any():
+            written = np.zeros(n, dtype=bool)  # a non-finite value written as such in the row
+            for k, c in enumerate(names):
+                written |= ~np.isfinite(block[:, k]) & literal.get(c, np.ones(n, dtype=bool))
+            bad &= written
+        missing_readings += int(np.count_nonzero(bad & keep))
     if dropped:
         t, gyr = t[keep], gyr[keep]
         acc, mag, ref = (None if b is None else b[keep] for b in (acc, mag, ref))

@@ -8,14 +8,23 @@ import numpy as np
 
 from imutrack.orientation.sample import SampleBatch
 
-__all__ = ["Recording"]
+__all__ = ["Recording", "finite_rows"]
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows of ``a`` (N, k) whose every component is finite (column by column: several
+    times faster than reducing over the short axis)."""
+    keep = np.isfinite(a[:, 0])
+    for j in range(1, a.shape[1]):
+        keep &= np.isfinite(a[:, j])
+    return keep
 
 
 def _whole_rows(a: np.ndarray | None) -> np.ndarray | None:
     """``a`` with every row that has a non-finite component set entirely to NaN (a missing reading)."""
     if a is None:
         return None
-    partial = ~np.isfinite(a).all(axis=1)
+    partial = ~finite_rows(a)
     if not partial.any():
         return a
     a = np.array(a, dtype=np.float64)

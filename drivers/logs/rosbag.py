@@ -107,7 +107,8 @@ def read_rosbag(path, *, topic: str | None = None, mag_topic: str | None = None,
                              m.orientation_covariance[0], w.x, w.y, w.z, a.x, a.y, a.z,
                              m.linear_acceleration_covariance[0]))
             mag_rows = []
-            for connection, received, raw in bag.messages(connections=mag_connections):
+            # (no connections would mean every message of the bag to rosbags)
+            for connection, received, raw in bag.messages(connections=mag_connections) if mag_connections else ():
                 m = bag.deserialize(raw, connection.msgtype)
                 s, f = m.header.stamp, m.magnetic_field
                 mag_rows.append((s.sec * 1_000_000_000 + s.nanosec, received, f.x, f.y, f.z))
