@@ -33,7 +33,7 @@ from .logs import READERS, Recording, open_log
 from .logs.merge import median_period
 from .protocols import PROTOCOLS
 from .source import Sink, Source
-from .url import BOOLEAN, Choice, Number, Option, SourceUrl
+from .url import BOOLEAN, TEXT, Choice, Number, Option, SourceUrl
 
 __all__ = ["ReplaySource", "URL_OPTIONS", "open_url"]
 
@@ -205,6 +205,8 @@ URL_OPTIONS = (
     Option("sort", BOOLEAN),
     Option("protocol", Choice(PROTOCOLS)),
     Option("rate", Number(above=0.0), keyword="rate_hz"),
+    Option("topic", TEXT),
+    Option("mag_topic", TEXT),
 )
 
 
@@ -215,7 +217,8 @@ def open_url(url: SourceUrl) -> ReplaySource:
     ``loop``, ``sort`` booleans; ``format`` a log format (default: recognised from the
     content). A raw serial capture replays through its protocol's parser:
     ``replay:capture.bin?protocol=witmotion&rate=200`` (rate: Hz, for protocols without a
-    clock). A log that cannot be read raises LogFormatError.
+    clock). A ROS bag takes ``topic`` and ``mag_topic`` (needed only when it has several Imu or
+    MagneticField topics). A log that cannot be read raises LogFormatError.
     """
     path = url.require_target("names no file, e.g. replay:session.csv")
     return ReplaySource(path, **url.options(URL_OPTIONS))

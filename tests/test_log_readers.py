@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from imutrack.drivers.logs import LogFormatError, open_log
-from imutrack.drivers.logs.detect import detect_format
 from imutrack.drivers.logs.broad import read_broad
+from imutrack.drivers.logs.detect import detect_format
 from imutrack.drivers.logs.euroc import read_euroc
 from imutrack.drivers.logs.phyphox import read_phyphox
 from imutrack.drivers.logs.sensorlogger import read_sensorlogger

@@ -135,6 +135,15 @@ def test_topic_is_chosen_or_must_be_named(tmp_path):
         open_log(path, topic="/imu/mag")
 
 
+def test_replay_serves_the_chosen_topic(tmp_path):
+    import imutrack.simulator  # noqa: F401  (the registry as the service has it)
+    from imutrack.drivers import open_source
+
+    path = write_bag(tmp_path / "two.bag", "ros1", imu_topics=("/imu/a", "/imu/b"))
+    source = open_source(f"replay:{path}?topic=/imu/b&speed=max")
+    assert source.recording.metadata["topic"] == "/imu/b" and len(source.recording) == N
+
+
 def test_a_damaged_bag_is_a_clear_error(tmp_path):
     path = write_bag(tmp_path / "cut.bag", "ros1")
     path.write_bytes(path.read_bytes()[:300])

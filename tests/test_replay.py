@@ -184,7 +184,8 @@ def test_replay_urls(tmp_path):
         ("replay:f?speed=abc", "speed must be a number > 0 or 'max'"),
         ("replay:f?loop=maybe", "loop must be true or false"),
         ("replay:f?format=xls", "format must be one of imutrack-csv, broad"),
-        ("replay:f?colour=red", "unknown option 'colour' (valid: speed, loop, format, sort, protocol, rate)"),
+        ("replay:f?colour=red",
+         "unknown option 'colour' (valid: speed, loop, format, sort, protocol, rate, topic, mag_topic)"),
     ]:
         assert message in url_problem(bad)
     with pytest.raises(LogFormatError, match="no such file"):

@@ -30,7 +30,7 @@ from imutrack.errors import ImutrackError, UsageError
 
 from ..params_file import load_params
 from .common import progress_bar
-from .estimate_job import OUTPUT_FORMATS, PHASES, Job, estimate_recording, run_job
+from .estimate_job import OUTPUT_FORMATS, PHASES, Job, estimate_recording, run_job, warm_up
 from .inputs import expand_logs, output_format_of, plan_outputs
 
 __all__ = ["add_parser", "estimate_recording", "run"]
@@ -95,33 +95,38 @@ def _worker_setup(threads: int) -> None:
     os.environ["POLARS_MAX_THREADS"] = str(threads)
 
 
-def _run_all(jobs: list[Job], workers: int) -> list[dict]:
-    """Every job's summary row, in the order of ``jobs``; one progress bar over all their phases."""
-    bar = progress_bar(len(jobs) * len(PHASES), "estimate")
-    try:
-        if workers <= 1 or len(jobs) == 1:
-            rows: list[dict] = []
-            for job in jobs:
-                bar.set_description_str(os.path.basename(job.log.rstrip("/")))
-                row = run_job(job, lambda phase: bar.update(1))
-                bar.update(len(PHASES) * (len(rows) + 1) - bar.n)  # the phases a failure skipped
-                rows.append(row)
-            return rows
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+def _run_serial(jobs: list[Job]) -> list[dict]:
+    rows: list[dict] = []
+    with progress_bar(len(jobs) * len(PHASES), "estimate") as bar:
+        for job in jobs:
+            bar.set_description_str(os.path.basename(job.log.rstrip("/")))
+            rows.append(run_job(job, lambda phase: bar.update(1)))
+            bar.update(len(PHASES) * len(rows) - bar.n)  # the phases a failure skipped
+    return rows
 
-        workers = min(workers, len(jobs))
-        threads = max(1, (os.cpu_count() or 1) // workers)
-        done: dict[int, dict] = {}
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                                 initializer=_worker_setup, initargs=(threads,)) as pool:
-            futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
+
+def _run_parallel(jobs: list[Job], workers: int) -> list[dict]:
+    """The jobs in ``workers`` processes. Where the platform forks (Linux), the workers start as copies
+    of this process with the compiled kernels already loaded (warm_up), which saves each one the
+    second or so of imports and kernel loading that a fresh interpreter ("spawn") pays; this process
+    has started no thread and not imported polars when it forks."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    workers = min(workers, len(jobs))
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    if method == "fork":
+        warm_up(jobs[0])
+    done: dict[int, dict] = {}
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context(method), initializer=_worker_setup,
+                             initargs=(threads,)) as pool:
+        futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}  # the workers start here
+        with progress_bar(len(jobs) * len(PHASES), "estimate") as bar:
             for future in as_completed(futures):
                 done[futures[future]] = future.result()
                 bar.update(len(PHASES))
-        return [done[k] for k in range(len(jobs))]
-    finally:
-        bar.close()
+    return [done[k] for k in range(len(jobs))]
 
 
 def _fmt(value, digits: int = 3) -> str:
@@ -186,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
     if args.jobs < 1:
         raise UsageError("--jobs must be at least 1")
     jobs, skipped, many = _jobs(args)
-    rows = _run_all(jobs, args.jobs)
+    rows = _run_serial(jobs) if args.jobs == 1 or len(jobs) == 1 else _run_parallel(jobs, args.jobs)
     failed = sum(1 for r in rows if r["error"])
     if args.json:
         print(json.dumps(_json_safe({"files": rows, "skipped": skipped, "failed": failed}), indent=2,
