@@ -40,20 +40,20 @@ def _stamp(types, ns: int):
     return types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
 
 
-def _header(types, ros1: bool, ns: int, seq: int):
+def _header(types, ros1: bool, ns: int, seq: int, frame_id: str = "imu_link"):
     header = types["std_msgs/msg/Header"]
     stamp = _stamp(types, ns)
-    return header(seq=seq, stamp=stamp, frame_id="imu_link") if ros1 else header(stamp=stamp, frame_id="imu_link")
+    return header(seq=seq, stamp=stamp, frame_id=frame_id) if ros1 else header(stamp=stamp, frame_id=frame_id)
 
 
-def imu_message(types, ros1: bool, k: int):
+def imu_message(types, ros1: bool, k: int, frame_id: str = "imu_link"):
     gyr, acc, q, valid = imu_values(k)
     v3, quat = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
     cov = np.zeros(9)
     orientation_cov = cov.copy()
     orientation_cov[0] = 0.01 if valid else -1.0
     return types[IMU](
-        header=_header(types, ros1, STAMP0 + k * 10_000_000, k),
+        header=_header(types, ros1, STAMP0 + k * 10_000_000, k, frame_id),
         orientation=quat(x=q[1], y=q[2], z=q[3], w=q[0]), orientation_covariance=orientation_cov,
         angular_velocity=v3(x=gyr[0], y=gyr[1], z=gyr[2]), angular_velocity_covariance=cov,
         linear_acceleration=v3(x=acc[0], y=acc[1], z=acc[2]), linear_acceleration_covariance=cov)
@@ -112,6 +112,36 @@ def test_imu_and_magnetometer_read_exactly_on_header_stamps(bag):
     np.testing.assert_allclose(b.mag[5], (np.array(mag_tesla(2)) + mag_tesla(3)) / 2 * 1e6, rtol=1e-12)
     assert np.isnan(b.mag[N - 1]).all()  # after the last magnetometer message
     assert "ENU" in rec.metadata["reference_frame"]
+
+
+@pytest.mark.parametrize("kind", ["ros1", "db3", "mcap"])
+def test_decoding_as_arrays_equals_rosbags_own_deserialisation(tmp_path, kind):
+    """Messages of several lengths (frame_ids of 0 to 13 bytes) and, in ROS 2, both CDR byte orders."""
+    ros1 = kind == "ros1"
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    path = tmp_path / ("mixed.bag" if ros1 else "mixed")
+    frames = ["", "a", "imu_link", "x" * 13]
+    raws = []
+    writer = Writer1(path) if ros1 else Writer2(
+        path, version=9, storage_plugin=StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3)
+    with writer:
+        connection = writer.add_connection("/imu", IMU, typestore=store)
+        for k in range(N):
+            message = imu_message(store.types, ros1, k, frames[k % 4])
+            raw = store.serialize_ros1(message, IMU) if ros1 else store.serialize_cdr(
+                message, IMU, little_endian=k % 3 != 0)
+            raws.append(raw)
+            writer.write(connection, STAMP0 + k * 10_000_000, raw)
+    rec = open_log(path)
+    for k, raw in enumerate(raws):
+        m = store.deserialize_ros1(raw, IMU) if ros1 else store.deserialize_cdr(raw, IMU)
+        stamp = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        assert rec.batch.t[k] == (stamp - STAMP0) / 1e9
+        v, a, o = m.angular_velocity, m.linear_acceleration, m.orientation
+        assert rec.batch.gyr[k].tolist() == [v.x, v.y, v.z] and rec.batch.acc[k].tolist() == [a.x, a.y, a.z]
+        if m.orientation_covariance[0] != -1:
+            assert rec.reference[k].tolist() == [o.w, o.x, o.y, o.z]
+    assert rec.metadata["frame"] == "sensor (no frame_id)"  # the first message's frame_id is empty
 
 
 def test_every_ros2_path_finds_the_bag(tmp_path):

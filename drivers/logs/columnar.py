@@ -24,14 +24,8 @@ class CsvParseError(ValueError):
 def _frame(columns: dict[str, np.ndarray]) -> Any:
     import polars as pl
 
-    series = []
-    for name, values in columns.items():
-        values = np.asarray(values)
-        s = pl.Series(name, values)
-        if values.dtype.kind == "f":
-            s = s.fill_nan(None)  # NaN -> null: an empty CSV field, a Parquet null
-        series.append(s)
-    return pl.DataFrame(series)
+    # NaN -> null (an empty CSV field, a Parquet null), as each column is built.
+    return pl.DataFrame([pl.Series(name, np.asarray(values), nan_to_null=True) for name, values in columns.items()])
 
 
 def csv_rows(columns: dict[str, np.ndarray]) -> bytes:

@@ -5,8 +5,13 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Iterable, Iterator
+from queue import Full, Queue
+from typing import TypeVar
 
-__all__ = ["progress_bar", "stop_on_signals"]
+T = TypeVar("T")
+
+__all__ = ["prefetched", "progress_bar", "stop_on_signals"]
 
 
 def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> None:
@@ -28,3 +33,42 @@ def progress_bar(total: int, description: str, stream=None):
     stream = sys.stderr if stream is None else stream
     return tqdm(total=total, desc=description, file=stream, disable=not stream.isatty(), leave=False,
                 bar_format="{desc:<28.28} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
+
+
+def prefetched(items: Iterable[T], depth: int = 2) -> Iterator[T]:
+    """The items of ``items``, produced in a background thread at most ``depth`` ahead of the consumer.
+
+    For a pipeline whose two stages release the GIL (numpy generating batches, polars formatting them):
+    the stages then overlap on two cores. An exception of the producer is raised to the consumer."""
+    queue: Queue = Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        queue.put((item, None), timeout=0.1)
+                        break
+                    except Full:
+                        continue
+                if stop.is_set():
+                    return
+            queue.put((done, None))
+        except BaseException as exc:  # handed to the consumer
+            queue.put((done, exc))
+
+    producer = threading.Thread(target=produce, name="imutrack-prefetch", daemon=True)
+    producer.start()
+    try:
+        while True:
+            item, error = queue.get()
+            if item is done:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+        producer.join(timeout=1.0)

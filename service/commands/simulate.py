@@ -18,7 +18,7 @@ from imutrack.simulator.imu import ImuSpec
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
 
-from .common import stop_on_signals
+from .common import prefetched, stop_on_signals
 
 __all__ = ["add_parser"]
 
@@ -102,7 +102,8 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
             # Flushed (and fsync'ed) once at the end: the whole file is written in one go anyway.
             with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True, flush_rows=1 << 62,
                               flush_interval_s=math.inf) as writer:
-                for batch, truth in source.imu.batches(duration):
+                # The next batch is generated while this one is formatted and buffered.
+                for batch, truth in prefetched(source.imu.batches(duration)):
                     writer.write_batch(batch, truth.q)
                 written = writer.rows_written
     except OSError as exc:
