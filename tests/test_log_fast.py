@@ -47,7 +47,8 @@ def test_bulk_writing_writes_the_bytes_of_row_by_row_writing(tmp_path_factory, d
         assert bulk == rows
         # The same preamble and rows; numbers in the same value (the exponent may be spelled e-7 or e-07).
         bulk_text, rows_text = ((folder / f"{kind}_{unit}.csv").read_text() for kind in ("bulk", "rows"))
-        assert bulk_text.count("\n") == rows_text.count("\n") and bulk_text[:300] == rows_text[:300]
+        assert bulk_text.count("\n") == rows_text.count("\n")
+        assert bulk_text.split("\n")[:9] == rows_text.split("\n")[:9]  # metadata lines and header
         if rows[0]:
             a, b = (read_imutrack_csv(folder / f"{kind}_{unit}.csv") for kind in ("bulk", "rows"))
             for name in ("t", "gyr", "acc", "mag"):

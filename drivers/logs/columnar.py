@@ -38,11 +38,12 @@ def csv_rows(columns: dict[str, np.ndarray]) -> bytes:
     return out.getvalue()
 
 
-def read_csv_rows(data: bytes, header: list[str], skip_lines: int, integer: frozenset[str] = frozenset()
-                  ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-    """Parse ``data`` after its first ``skip_lines`` lines and the header line: plain numbers, ``len(header)``
-    fields a row, empty fields allowed; no quoting, no comments. Returns ({name: float64 (or int64 for
-    ``integer`` names) array}, {name: bool array where the field was empty}). CsvParseError otherwise."""
+def read_csv_rows(data: str | bytes, header: list[str], skip_lines: int,
+                  integer: frozenset[str] = frozenset()) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Parse ``data`` (the bytes, or a file's path) after its first ``skip_lines`` lines and the header
+    line: plain numbers, ``len(header)`` fields a row, empty fields allowed; no quoting, no comments.
+    Returns ({name: float64 (or int64 for ``integer`` names) array}, {name: bool array where the field
+    was empty}); CsvParseError otherwise."""
     import polars as pl
 
     schema = {c: (pl.Int64 if c in integer else pl.Float64) for c in header}

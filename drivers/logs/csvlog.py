@@ -15,10 +15,15 @@ and spreadsheets)::
     0.005,0.01,-0.002,0.0,0.1,0.0,9.81,20.1,5.0,-40.2
 
 The eight metadata lines are always present (a value may be empty), so the header is
-always line 9. Columns: time ``t_s`` (seconds, written with repr precision so a round trip is bit exact)
-or ``t_ns`` (integer nanoseconds); gyro always; acc and mag only when the source has them;
-optionally ``ref_qw,ref_qx,ref_qy,ref_qz`` (reference orientation w, x, y, z, sensor-to-earth,
-e.g. simulator truth). An empty field is a missing reading. Every row ends in a newline.
+always line 9. Columns (logtable.py): time ``t_s`` (seconds) or ``t_ns`` (integer nanoseconds); gyro
+always; acc and mag only when the source has them; optionally ``ref_qw,ref_qx,ref_qy,ref_qz``
+(reference orientation w, x, y, z, sensor-to-earth, e.g. simulator truth). Floats are written in a
+shortest round-trip form (``repr`` row by row, polars in bulk; ``1e-07`` or ``1e-7``), so a round
+trip is bit exact. An empty field is a missing reading. Every row ends in a newline.
+
+Reading: a log shaped as this writer writes it is parsed at C speed (polars, correctly rounded);
+anything else (blank or comment lines, spaces, quotes, short rows, text) goes through the careful
+line-by-line parser, whose errors name the file and line.
 
 Crash safety of CsvLogWriter: rows are formatted completely in memory, then written and
 fsync'ed together every ``flush_interval_s`` seconds or ``flush_rows`` rows (checked on each
@@ -69,6 +74,7 @@ HEADER_LINE = METADATA_LINES + 1
 #: Rows formatted per block by write_batch (each block is formatted whole, then buffered).
 _BATCH_ROWS = 200_000
 _KNOWN_COLUMNS = frozenset(["t_s", "t_ns", *GYR, *ACC, *MAG, *REF])
+_BOM = b"\xef\xbb\xbf"
 
 
 def _utc_now_iso() -> str:
@@ -287,36 +293,59 @@ def _metadata(lines: list[str], name: str) -> dict:
     return parse_metadata(raw, name)
 
 
-def _fast_read(data: bytes, name: str, sort: bool) -> Recording | None:
+def _whole(name: str) -> bytes:
+    try:
+        with open(name, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
+    return data[3:] if data.startswith(_BOM) else data
+
+
+def _fast_read(name: str, sort: bool) -> Recording | None:
     """The log read at C speed, or None to take the careful path (which names any problem).
 
     Only a log shaped as CsvLogWriter writes it qualifies: the eight metadata lines, a header of
     log columns, then rows of plain numbers (empty fields for missing readings; ``nan``/``inf``
     allowed), ``len(header)`` fields each, no blank or comment lines, time and gyro never empty,
-    time not decreasing unless ``sort``.
+    time not decreasing unless ``sort``. The parser reads the file itself (memory-mapped) unless its
+    last line is partial or it starts with a byte-order mark.
     """
+    try:
+        with open(name, "rb") as f:
+            head = f.read(1 << 16)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(0, size - 1))
+            complete = f.read(1) == b"\n"
+    except OSError as exc:
+        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
+    source: str | bytes = name
+    data = None
+    if head.startswith(_BOM) or not complete:
+        data = _whole(name)
+        head = data[: 1 << 16]
     cut = 0
     for _ in range(HEADER_LINE):
-        cut = data.find(b"\n", cut) + 1
+        cut = head.find(b"\n", cut) + 1
         if cut == 0:
             return None
     try:
-        preamble = data[:cut].decode("utf-8").split("\n")[:HEADER_LINE]
+        preamble = head[:cut].decode("utf-8").split("\n")[:HEADER_LINE]
     except UnicodeDecodeError:
         return None
     metadata_lines, header = preamble[:METADATA_LINES], preamble[METADATA_LINES].split(",")
     if (not all(m.startswith("#") for m in metadata_lines) or "\r" in preamble[METADATA_LINES]
-            or not set(header) <= _KNOWN_COLUMNS or len(set(header)) != len(header)):
+            or not set(header) <= _KNOWN_COLUMNS or len(set(header)) != len(header) or b"\r" in head[cut:]):
         return None
     skipped = 0
-    if not data.endswith(b"\n"):  # a crash mid-row: drop the partial last line
-        data = data[: data.rfind(b"\n") + 1]
-        skipped = 1
-    if b"\r" in data[cut : cut + 4096]:
-        return None
+    if data is not None:
+        if not data.endswith(b"\n"):  # a crash mid-row: drop the partial last line
+            data = data[: data.rfind(b"\n") + 1]
+            skipped = 1
+        source = data
     meta = _metadata(metadata_lines, name)
     try:
-        columns, empty = read_csv_rows(data, header, METADATA_LINES, frozenset({"t_ns"}))
+        columns, empty = read_csv_rows(source, header, METADATA_LINES, frozenset({"t_ns"}))
     except CsvParseError:
         return None
     rows = len(columns[header[0]])
@@ -324,8 +353,10 @@ def _fast_read(data: bytes, name: str, sort: bool) -> Recording | None:
         return None
     # The parser reads a row with too many fields as an error, one with too few as empty fields at
     # its end: only then (an empty last field) count separators and lines to tell the two apart.
-    if header[-1] in empty and (data.count(b",", cut) != rows * (len(header) - 1) or data.count(b"\n", cut) != rows):
-        return None
+    if header[-1] in empty:
+        data = _whole(name) if data is None else data
+        if data.count(b",", cut) != rows * (len(header) - 1) or data.count(b"\n", cut) != rows:
+            return None
     t = columns.get("t_s")
     if t is not None and not sort and np.any(np.diff(t[np.isfinite(t)]) < 0):
         return None
@@ -359,18 +390,11 @@ def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
     A non-finite value (``nan``, ``inf``) makes its acc / mag / reference reading missing, or drops
     its row when it is the time or a gyro value; both are counted (see logtable.py)."""
     name = os.fspath(path)
-    try:
-        with open(name, "rb") as f:
-            data = f.read()
-    except OSError as exc:
-        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
-    if data.startswith(b"\xef\xbb\xbf"):
-        data = data[3:]
-    recording = _fast_read(data, name, sort)
+    recording = _fast_read(name, sort)
     if recording is not None:
         return recording
     try:
-        text = data.decode("utf-8")
+        text = _whole(name).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise LogFormatError(name, f"not UTF-8 text (byte {exc.start})") from None
     return _careful_read(text, name, sort)

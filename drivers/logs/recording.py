@@ -46,9 +46,11 @@ class Recording:
       or None.
     * ``metadata``: at least ``format``, ``path``, ``device``, ``rate_hz`` (nominal if the log states
       it, else the median measured rate), ``frame`` (sensor frame), ``notes`` (list of str: what the
-      reader converted, skipped or assumed), ``skipped_rows`` (truncated rows dropped).
-    * ``format``: the format name, e.g. "imutrack-csv", "broad", "euroc", "sensorlogger",
-      "phyphox", "xio".
+      reader converted, skipped or assumed), ``skipped_rows`` (rows dropped: a truncated last row;
+      in imutrack logs also rows whose time or gyro is not finite); imutrack logs also give
+      ``missing_readings`` (acc / mag / reference readings read as missing for a nan or inf).
+    * ``format``: the format name, e.g. "imutrack-csv", "imutrack-parquet", "broad", "euroc",
+      "sensorlogger", "phyphox", "xio", "rosbag".
     """
 
     batch: SampleBatch
