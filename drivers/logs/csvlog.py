@@ -27,10 +27,11 @@ line-by-line parser, whose errors name the file and line.
 
 Crash safety of CsvLogWriter: rows are formatted completely in memory, then written and
 fsync'ed together every ``flush_interval_s`` seconds or ``flush_rows`` rows (checked on each
-write). After kill -9 the file holds every row flushed so far plus at most one partial last
-line, which readers drop and count, and which the writer truncates when it reopens the file
-to append. ``close()`` may be called from a SIGTERM/SIGINT handler or a ``finally``, also while
-a flush is under way (it then lets that flush finish the job).
+write; ``write_batch`` also writes each whole block of rows at once, fsync'ed by the same rule).
+After kill -9 the file holds every row flushed so far plus at most one partial last line, which
+readers drop and count, and which the writer truncates when it reopens the file to append.
+``close()`` may be called from a SIGTERM/SIGINT handler or a ``finally``, also while a flush is
+under way (it then lets that flush finish the job).
 """
 
 from __future__ import annotations
@@ -229,11 +230,15 @@ class CsvLogWriter:
             self.rows_rejected += rejected
             self.rows_written += len(part) - rejected
             self._pending_rows += len(part) - rejected
-            if self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
-                self.flush()
+            # Whole blocks go on to the file at once (a kill -9 then loses none of them); the fsync
+            # follows the flush policy.
+            due = self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s
+            self.flush(sync=due)
 
-    def flush(self) -> None:
-        """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once.
+    def flush(self, *, sync: bool = True) -> None:
+        """Write the buffered rows and fsync (``sync=False``: write only, e.g. to pass a bulk write on
+        to the page cache without waiting for the disk). A call re-entered from a signal handler
+        returns at once.
 
         How much is already written is taken from the file size, not from os.write's return
         value, so a flush interrupted anywhere (KeyboardInterrupt, SystemExit from a handler)
@@ -248,10 +253,12 @@ class CsvLogWriter:
             data = memoryview(rows[0] if k == 1 else b"".join(rows[:k]))
             while (done := os.fstat(self._fd).st_size - base) < len(data):
                 os.write(self._fd, data[done:])
-            os.fsync(self._fd)
+            if sync:
+                os.fsync(self._fd)
             self._state = (base + len(data), rows[k:])
-            self._pending_rows = 0
-            self._last_flush = self._clock()
+            if sync:
+                self._pending_rows = 0
+                self._last_flush = self._clock()
         finally:
             self._in_flush = False
             if self._close_requested:

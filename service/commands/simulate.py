@@ -99,7 +99,7 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
             reference = np.concatenate([t.q for t in truths]) if truths else np.zeros((0, 4))
             written = write_parquet_log(path, batch, reference, metadata)
         else:
-            # Flushed (and fsync'ed) once at the end: the whole file is written in one go anyway.
+            # Each batch is written as it comes, fsync'ed once at the end (the file is made in one go).
             with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True, flush_rows=1 << 62,
                               flush_interval_s=math.inf) as writer:
                 # The next batch is generated while this one is formatted and buffered.
