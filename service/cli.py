@@ -1,9 +1,10 @@
 """The ``imutrack`` command: one entry point, a subcommand per job.
 
     imutrack serve     [--source URL] [--mode auto] [--params FILE] [--host 127.0.0.1] [--port 8000] ...
-    imutrack simulate  [--profile random] [--protocol P --pty | --output LOG.csv]
+    imutrack simulate  [--profile random] [--protocol P --pty | --output LOG.csv|LOG.parquet]
     imutrack record    --source URL -o LOG.csv [--duration S] [--raw CAPTURE.bin]
-    imutrack estimate  LOG -o OUT.csv [--mode auto] [--params FILE] [--offline] [--compare] [--plot PNG]
+    imutrack estimate  LOG... [-o OUT.csv|OUT.parquet|DIR/] [-j N] [--mode auto] [--params FILE] [--offline]
+                       [--compare [--json] [--plot PNG]] [--topic T]
 
 Source URLs are opened by imutrack.drivers.open_source (README, "Sources"); the settings of
 serve (each flag also an IMUTRACK_* environment variable) are in service.settings. Errors are
