@@ -66,14 +66,17 @@ def write_parquet(path, columns: dict[str, np.ndarray], metadata: dict[str, str]
     _frame(columns).write_parquet(os.fspath(path), metadata=dict(metadata), statistics=False, compression="lz4")
 
 
-def read_parquet(path) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, str]]:
+def read_parquet(path, wanted: frozenset[str] | None = None
+                 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, str]]:
     """({name: numeric column as float64, or int64 for integer columns}, {name: null mask}, key-value metadata).
 
-    Columns that are not numbers (text, dates) are left out."""
+    Only the columns named in ``wanted`` (all if None) are read; those that are not numbers (text,
+    dates) are left out."""
     import polars as pl
 
     name = os.fspath(path)
-    frame = pl.read_parquet(name)
+    columns = None if wanted is None else [c for c in pl.read_parquet_schema(name) if c in wanted]
+    frame = pl.read_parquet(name, columns=columns)
     meta = pl.read_parquet_metadata(name)
     values, nulls = {}, {}
     for c in frame.columns:

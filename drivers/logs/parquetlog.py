@@ -26,6 +26,7 @@ __all__ = ["MAGIC", "is_parquet_head", "read_parquet_log", "write_parquet_log"]
 
 #: The first (and last) four bytes of every Parquet file.
 MAGIC = b"PAR1"
+_LOG_COLUMNS = frozenset(UNITS)
 
 
 def is_parquet_head(head: bytes) -> bool:
@@ -55,7 +56,7 @@ def read_parquet_log(path, *, sort: bool = False) -> Recording:
     """Read an imutrack Parquet log (or any Parquet file with the log's columns)."""
     name = os.fspath(path)
     try:
-        columns, nulls, kv = read_parquet(name)
+        columns, nulls, kv = read_parquet(name, _LOG_COLUMNS)
     except OSError as exc:
         raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
     except Exception as exc:  # polars raises its own errors for a damaged file
