@@ -153,30 +153,39 @@ def recording_from_columns(
         meta["t0_ns"] = int(ns[0]) if n else None
         t = (ns - ns[0]).astype(np.float64) / 1e9 if n else np.zeros(0)
 
-    def group(names: list[str]) -> np.ndarray | None:
-        present = [c in columns for c in names]
-        if not any(present):
-            return None
-        if not all(present):
-            absent = [c for c, p in zip(names, present) if not p]
+    def present(names: list[str]) -> bool:
+        found = [c in columns for c in names]
+        if any(found) and not all(found):
+            absent = [c for c, p in zip(names, found) if not p]
             raise LogFormatError(name, f"missing column(s) {', '.join(absent)}")
-        return np.column_stack([np.asarray(columns[c], dtype=np.float64) for c in names])
+        return all(found)
 
-    gyr, acc, mag, ref = group(GYR), group(ACC), group(MAG), group(REF)
-    assert gyr is not None
-    keep = np.isfinite(t) & finite_rows(gyr)
+    def finite(names: list[str]) -> np.ndarray:
+        """(n,) rows whose values are all finite, from the separate columns (contiguous: fast)."""
+        rows = np.isfinite(columns[names[0]])
+        for c in names[1:]:
+            rows &= np.isfinite(columns[c])
+        return rows
+
+    def group(names: list[str]) -> np.ndarray | None:
+        return np.column_stack([np.asarray(columns[c], dtype=np.float64) for c in names]) if present(names) else None
+
+    present(GYR)
+    keep = np.isfinite(t) & finite(GYR)
     dropped = n - int(np.count_nonzero(keep))
     missing_readings = 0
-    for names, block in ((ACC, acc), (MAG, mag), (REF, ref)):
-        if block is None:
+    for names in (ACC, MAG, REF):
+        if not present(names):
             continue
-        bad = ~finite_rows(block)
+        bad = ~finite(names)
         if literal is not None and bad.any():
             written = np.zeros(n, dtype=bool)  # a non-finite value written as such in the row
-            for k, c in enumerate(names):
-                written |= ~np.isfinite(block[:, k]) & literal.get(c, np.ones(n, dtype=bool))
+            for c in names:
+                written |= ~np.isfinite(columns[c]) & literal.get(c, np.ones(n, dtype=bool))
             bad &= written
         missing_readings += int(np.count_nonzero(bad & keep))
+    gyr, acc, mag, ref = group(GYR), group(ACC), group(MAG), group(REF)
+    assert gyr is not None
     if dropped:
         t, gyr = t[keep], gyr[keep]
         acc, mag, ref = (None if b is None else b[keep] for b in (acc, mag, ref))
