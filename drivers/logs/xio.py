@@ -1,14 +1,26 @@
 """x-io x-IMU3 GUI CSV exports: a folder (or zip) with Inertial.csv, Magnetometer.csv, Quaternion.csv.
 
-* ``Inertial.csv``: ``Timestamp (us),Gyroscope X (deg/s),...,Accelerometer X (g),...``:
+The GUI's data logger (x-IMU3-Software, ``x-IMU3-API/Rust/src/data_logger.rs``) writes
+``DESTINATION/NAME/<device>/`` with one folder per device, named from the device's ping
+response: ``x-IMU3 - F7E4-5410-EC7B-D7E7 (USB)`` in older versions, ``x-IMU3 673B204B (UDP)``
+in newer ones; each holds a CSV per data message and ``Command.json``. Given the export
+folder (``NAME``), a device's folder, a zip of either, or one of its CSVs, the reader reads
+the device folder holding ``Inertial.csv`` (an export of several devices must name one).
+The headers are each message's ``get_csv_headings`` (``data_messages/*_message.rs``); they
+changed at API v1.3.0 (commit f6d8cb2f "Rename data message arguments"), and both are read:
+
+* ``Inertial.csv`` (both): ``Timestamp (us),Gyroscope X (deg/s),...,Accelerometer X (g),...``:
   deg/s -> rad/s, g -> m/s^2 (x 9.80665; specific force, +1 g up at rest).
-* ``Magnetometer.csv``: ``Timestamp (us)`` and X, Y, Z with the unit in brackets. uT, Gauss
-  (x 100) and mT (x 1000) are converted; the x-IMU3's own unit ``a.u.`` (arbitrary, about
-  1 = the local field after calibration) cannot be, so it is kept as is and a note says so:
-  fine for the field's direction, not its magnitude.
-* ``Quaternion.csv``: ``Timestamp (us),W,X,Y,Z``: the device's own AHRS output, sensor to the
-  AHRS earth frame (NWU unless the device is configured otherwise), kept as the reference
-  without frame conversion (``metadata["reference_frame"]`` says so).
+* ``Magnetometer.csv``: ``Timestamp (us),X (a.u.),Y (a.u.),Z (a.u.)`` (v1.3 on),
+  ``X Axis (a.u.),...`` (before). uT, Gauss (x 100) and mT (x 1000) are converted; the
+  x-IMU3's own unit ``a.u.`` (arbitrary, about 1 = the local field after calibration) cannot
+  be, so it is kept as is and a note says so: fine for the field's direction, not its magnitude.
+* ``Quaternion.csv``: ``Timestamp (us),W,X,Y,Z`` (v1.3 on), ``W Element,X Element,...``
+  (before): the device's own AHRS output, sensor to the AHRS earth frame (NWU unless the
+  device is configured otherwise), kept as the reference without frame conversion
+  (``metadata["reference_frame"]`` says so).
+* ``Command.json``: the ping response names the device (``name``/``sn`` from v1.3 on,
+  ``deviceName``/``serialNumber`` before), reported as ``metadata["device"]``.
 
 Columns are matched by name and unit, ignoring case; the gyroscope's instants are the
 timeline. t = (timestamp - first gyro timestamp) / 1e6 s.
@@ -16,8 +28,10 @@ timeline. t = (timestamp - first gyro timestamp) / 1e6 s.
 
 from __future__ import annotations
 
+import json
 import math
 import re
+from pathlib import PurePosixPath
 
 import numpy as np
 
@@ -31,7 +45,9 @@ from .table import STANDARD_GRAVITY, Table, parse_table, timed
 
 __all__ = ["read_xio", "is_xio_header"]
 
-_NAME = re.compile(r"^(?:(gyroscope|accelerometer|magnetometer)\s+)?([wxyz])\s*(?:\((.+)\))?$", re.IGNORECASE)
+# "[Sensor ]AXIS[ Element| Axis][ (unit)]": "Gyroscope X (deg/s)", "W", "W Element", "X Axis (a.u.)"
+_NAME = re.compile(r"^(?:(gyroscope|accelerometer|magnetometer)\s+)?([wxyz])(?:\s+(?:element|axis))?\s*(?:\((.+)\))?$",
+                   re.IGNORECASE)
 _SCALES = {
     "gyroscope": {"deg/s": math.pi / 180.0, "rad/s": 1.0},
     "accelerometer": {"g": STANDARD_GRAVITY, "m/s^2": 1.0},
@@ -69,12 +85,55 @@ def _timed(bundle: Bundle, member: str, sort: bool) -> tuple[Table, np.ndarray]:
     return timed(parse_table(bundle.read_text(member), bundle.label(member)), "Timestamp (us)", sort=sort, integer=True)
 
 
-def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording:
-    """Read an x-IMU3 GUI export (folder or zip; or its Inertial.csv's folder)."""
-    bundle = Bundle(path)
-    inertial = bundle.find("Inertial.csv")
-    if inertial is None:
+def _device_folder(bundle: Bundle, path) -> str:
+    """The folder (within the bundle, "" for its top) of the one device whose Inertial.csv it holds."""
+    folders = sorted({str(PurePosixPath(m).parent) for m in bundle.members if PurePosixPath(m).name.lower()
+                      == "inertial.csv"})
+    if not folders:
         raise LogFormatError(path, "no Inertial.csv in the export")
+    if len(folders) > 1:
+        names = ", ".join(repr(PurePosixPath(f).name) for f in folders)
+        raise LogFormatError(path, f"the export holds {len(folders)} devices ({names}): give the folder of one")
+    return "" if folders[0] == "." else folders[0]
+
+
+def _member(bundle: Bundle, folder: str, name: str) -> str | None:
+    """The member ``name`` (any case) of ``folder``, or None."""
+    want = name.lower()
+    for m in bundle.members:
+        p = PurePosixPath(m)
+        if p.name.lower() == want and str(p.parent) == (folder or "."):
+            return m
+    return None
+
+
+def _device_name(bundle: Bundle, folder: str) -> str:
+    """The device named by Command.json's ping response, else by its folder, else "x-IMU3"."""
+    member = _member(bundle, folder, "Command.json")
+    fallback = PurePosixPath(folder).name or "x-IMU3"
+    if member is None:
+        return fallback
+    try:
+        responses = json.loads(bundle.read_text(member))
+    except (ValueError, LogFormatError):
+        return fallback
+    for response in responses if isinstance(responses, list) else []:
+        ping = response.get("ping") if isinstance(response, dict) else None
+        if isinstance(ping, dict):
+            name = ping.get("name") or ping.get("deviceName")
+            serial = ping.get("sn") or ping.get("serialNumber")
+            if isinstance(name, str) and isinstance(serial, str):
+                interface = ping.get("interface")
+                return f"{name} {serial}" + (f" ({interface})" if isinstance(interface, str) else "")
+    return fallback
+
+
+def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording:
+    """Read an x-IMU3 GUI export: its folder, one device's folder, a zip of either, or one of its CSVs."""
+    bundle = Bundle(path)
+    folder = _device_folder(bundle, path)
+    inertial = _member(bundle, folder, "Inertial.csv")
+    assert inertial is not None
     table, us = _timed(bundle, inertial, sort)
     if len(table) == 0:
         raise LogFormatError(bundle.label(inertial), "no data rows")
@@ -87,7 +146,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     notes = []
     skipped = table.skipped
     mag = reference = None
-    member = bundle.find("Magnetometer.csv")
+    member = _member(bundle, folder, "Magnetometer.csv")
     if member is not None:
         mtable, mus = _timed(bundle, member, sort)
         cols, scale, unit = _columns(mtable, "magnetometer", "xyz")
@@ -96,7 +155,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
         skipped += mtable.skipped
         if unit.lower() == "a.u.":
             notes.append("magnetometer in the x-IMU3's arbitrary units (a.u.), not uT: direction only")
-    member = bundle.find("Quaternion.csv")
+    member = _member(bundle, folder, "Quaternion.csv")
     if member is not None:
         qtable, qus = _timed(bundle, member, sort)
         cols, _, _ = _columns(qtable, "quaternion", "wxyz")
@@ -106,7 +165,7 @@ def read_xio(path, *, sort: bool = False, gap_periods: float = 2.0) -> Recording
     meta = {
         "format": "xio",
         "path": str(path),
-        "device": "x-IMU3",
+        "device": _device_name(bundle, folder),
         "rate_hz": measured_rate(t),
         "frame": "sensor",
         "t0_us": us0,
