@@ -4,7 +4,12 @@
 ``attempt()`` before each try to connect, then ``up()`` when it worked (True when that is a
 reconnect after a loss) or ``fail(error)`` when it did not; ``fail`` while connected (the
 device went away) counts the link as lost. ``wait(stop)`` sleeps the reconnect backoff:
-exponential from ``backoff_min`` to ``backoff_max`` seconds, reset by ``up()``.
+exponential from ``backoff_min`` to ``backoff_max`` seconds (``at_least`` longer, for a
+device that refused on purpose), reset when the link proves itself. A link is proven by
+``up()`` itself, or, for a peer that may accept a connection and close it at once (a
+WebSocket server refusing a subscription), by ``working()`` when data first arrives after
+``up(proven=False)``: a connection closed before that is a failed try, not a lost link, and
+the backoff keeps growing (no reconnect storm).
 
 ``SampleFlow``: the samples handed to the sink. ``deliver(sample, sink)`` counts each
 (a refusal by the sink is a drop) and the sensors seen; ``tick(now)`` marks activity at host
@@ -40,9 +45,10 @@ class Backoff:
     def reset(self) -> None:
         self.delay = self.low
 
-    def wait(self, stop: threading.Event) -> None:
-        """Wait the current delay (returns early when ``stop`` is set), then double it."""
-        stop.wait(self.delay)
+    def wait(self, stop: threading.Event, at_least: float = 0.0) -> None:
+        """Wait the current delay, or ``at_least`` s if longer (returns early when ``stop`` is
+        set), then double the delay (up to ``high``)."""
+        stop.wait(max(self.delay, at_least))
         self.delay = min(2.0 * self.delay, self.high)
 
 
@@ -56,6 +62,7 @@ class Link:
         self.reconnects = 0
         self.last_error: str | None = None
         self._lost = False  # connected once and lost since
+        self._proven = False  # the current connection has delivered (or was proven by up())
         self._backoff = Backoff(backoff_min, backoff_max)
 
     def attempt(self) -> None:
@@ -64,29 +71,41 @@ class Link:
             self.reconnect_attempts += 1
         self.connect_attempts += 1
 
-    def up(self) -> bool:
-        """The try worked: connected, backoff reset. True when this is a reconnect after a loss."""
-        self._backoff.reset()
+    def up(self, proven: bool = True) -> bool:
+        """The try worked: connected. ``proven``: at once (see ``working``, whose answer this
+        returns); else at the first ``working()`` (this returns False)."""
         self.connected = True
+        self._proven = False
+        return self.working() if proven else False
+
+    def working(self) -> bool:
+        """The connection delivered: it is proven and the backoff is reset. True (once per
+        connection) when this is a reconnect after a loss (counted in ``reconnects``)."""
+        if self._proven or not self.connected:
+            return False
+        self._proven = True
+        self._backoff.reset()
         if self._lost:
             self.reconnects += 1
             return True
         return False
 
     def fail(self, error: str) -> None:
-        """A try failed, or the connection broke (when connected: the link is lost)."""
+        """A try failed, or the connection broke (when connected and proven: the link is lost;
+        connected but not yet proven: the try failed)."""
         self.last_error = error
-        if self.connected:
+        if self.connected and self._proven:
             self._lost = True
-            self.connected = False
+        self.connected = False
 
     def down(self) -> None:
         """The source closed the connection itself (stopping, or after a failure)."""
         self.connected = False
 
-    def wait(self, stop: threading.Event) -> None:
-        """Wait before the next try (returns early when ``stop`` is set)."""
-        self._backoff.wait(stop)
+    def wait(self, stop: threading.Event, at_least: float = 0.0) -> None:
+        """Wait before the next try: the backoff, or ``at_least`` s if longer (returns early
+        when ``stop`` is set)."""
+        self._backoff.wait(stop, at_least)
 
     def stats(self) -> dict:
         return {

@@ -89,5 +89,6 @@ class PushSource(Source):
         the device sends (an HTTP endpoint answers 400), ``queue_full`` when it was refused
         because ``run`` is not keeping up (503); ``reason`` the one-line why (or the first bad
         entry of a good body); the counts of entries queued, skipped as bad, and of sensors
-        not used.
+        not used; optionally "notice", a text for the device's user (the endpoint answers an
+        accepted body that has one with 499 and the text, which Sensor Logger shows).
         """

@@ -1,7 +1,13 @@
-"""SensorLoggerPushSource: accept() with documented bodies (Android, iOS), and through a real HTTP POST."""
+"""SensorLoggerPushSource: accept() with documented bodies (Android, iOS), and through a real HTTP POST.
+
+What Sensor Logger's documentation says the app does (awesome-sensor-logger PUSHING.md, UNITS.md):
+messageId counts the messages from 0 and they "can be received out-of-order"; iOS sends no
+total acceleration, so Gravity must be on; a 499 reply's text is shown to the user.
+"""
 
 import json
 import math
+import random
 import threading
 import urllib.error
 import urllib.request
@@ -11,7 +17,7 @@ import numpy as np
 import pytest
 
 from imutrack.drivers.logs.sensorlogger import read_sensorlogger
-from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
+from imutrack.drivers.phone.sensorlogger import GRAVITY_NOTICE, SensorLoggerPushSource
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.sample import Vec3
 from imutrack.simulator.imu import ImuSpec
@@ -32,7 +38,7 @@ def xyz(x, y, z):
 
 
 def test_a_documented_android_batch():
-    body = {"messageId": 1, "sessionId": "s1", "deviceId": "d1", "payload": [
+    body = {"messageId": 0, "sessionId": "s1", "deviceId": "d1", "payload": [
         {"name": "gyroscope", "time": T0, "values": xyz(0.1, 0.2, 0.3), "accuracy": 3},
         {"name": "gyroscope", "time": T0 + 10_000_000, "values": xyz(0.4, 0.5, 0.6), "accuracy": 3},
         {"name": "totalacceleration", "time": T0 - 1_000_000, "values": xyz(0.0, 0.1, 9.8)},
@@ -43,7 +49,8 @@ def test_a_documented_android_batch():
     ]}
     source = SensorLoggerPushSource()
     result = source.accept(json.dumps(body).encode())
-    assert result == {"ok": True, "error": None, "accepted": 5, "rejected": 0, "ignored": 1, "reason": None}
+    assert result == {"ok": True, "error": None, "accepted": 5, "rejected": 0, "ignored": 1, "reason": None,
+                      "notice": None}
     with Running(source) as run:
         wait_for(lambda: len(run.samples) == 2, "two samples")
     a, b = run.samples
@@ -56,25 +63,29 @@ def test_a_documented_android_batch():
     json.dumps(status)
 
 
-@pytest.mark.parametrize("platform, standardised, split", [
-    ("android", False, False), ("android", False, True), ("ios", False, False), ("ios", False, True),
-    ("ios", True, False),
+def bodies(pusher, n, interval=0.2):
+    """The first ``n`` batches the app would push, ``interval`` s of phone time each."""
+    return [pusher.body(None if k == 0 else interval * k, interval * (k + 1)) for k in range(n)]
+
+
+@pytest.mark.parametrize("platform, standardised, total", [
+    ("android", False, True), ("android", False, False), ("ios", False, False), ("ios", True, False),
 ])
-def test_pushed_batches_equal_the_simulator(platform, standardised, split):
+def test_pushed_batches_equal_the_simulator(platform, standardised, total):
     phone = PhoneSensors("random", spec=ImuSpec.ideal(), seed=11)
-    pusher = SensorLoggerPusher(sensors=phone, platform=platform, standardised=standardised,
-                                split_acceleration=split)
+    pusher = SensorLoggerPusher(sensors=phone, platform=platform, standardised=standardised, total=total)
     source = SensorLoggerPushSource(platform=platform, standardised=standardised)
-    for k in range(15):  # 3 s in 0.2 s batches
-        result = source.accept(pusher.body(None if k == 0 else 0.2 * k, 0.2 * (k + 1)))
-        assert result["ok"] and result["rejected"] == 0
+    for body in bodies(pusher, 15):  # 3 s in 0.2 s batches
+        result = source.accept(body)
+        assert result["ok"] and result["rejected"] == 0 and result["notice"] is None
     with Running(source) as run:
         wait_for(lambda: source.status()["queued"] == 0 and len(run.samples) >= 590, "samples")
     truth = Truth(phone, 3.5)
     k0 = check_against_truth(run.samples, truth)
     assert k0 == 0
     assert integration_error(run.samples, truth, k0) < 1e-9
-    assert source.status()["acc_without_gravity"] == 0 and source.status()["missed_batches"] == 0
+    status = source.status()
+    assert status["acc_without_gravity"] == 0 and status["missed_batches"] == 0 and status["warnings"] == []
     t_acc, _, q_acc = truth.data["acc"]
     j = int(np.searchsorted(t_acc, 3.0, side="right")) - 1  # the last orientation entry pushed
     np.testing.assert_allclose(source.status()["reference"]["q"], q_acc[j], rtol=0, atol=1e-15)
@@ -83,7 +94,7 @@ def test_pushed_batches_equal_the_simulator(platform, standardised, split):
 def test_the_platform_option_decides_the_acceleration_sign():
     phone = PhoneSensors("static", spec=ImuSpec.ideal())
     body = SensorLoggerPusher(sensors=phone, platform="ios").body(None, 0.5)
-    wrong = SensorLoggerPushSource(platform="android")
+    wrong = SensorLoggerPushSource(platform="android")  # (the acceleration is built from accelerometer + gravity)
     wrong.accept(body)
     with Running(wrong) as run:
         wait_for(lambda: len(run.samples) > 10, "samples")
@@ -98,9 +109,11 @@ def test_signs_agree_with_the_export_reader(tmp_path, platform, standardised):
     pusher = SensorLoggerPusher(sensors=phone, platform=platform, standardised=standardised)
     body = pusher.body(None, 1.0)
     files = {"gyroscope": "Gyroscope.csv", "totalacceleration": "TotalAcceleration.csv",
-             "magnetometer": "Magnetometer.csv"}
+             "accelerometer": "Accelerometer.csv", "gravity": "Gravity.csv", "magnetometer": "Magnetometer.csv"}
     for name, filename in files.items():
         rows = [e for e in body["payload"] if e["name"] == name]
+        if not rows:
+            continue  # iOS: no TotalAcceleration.csv
         lines = ["time,seconds_elapsed,z,y,x"] + [
             f"{e['time']},{(e['time'] - pusher.epoch_ns) / 1e9!r},"
             f"{e['values']['z']!r},{e['values']['y']!r},{e['values']['x']!r}"
@@ -186,9 +199,9 @@ def test_sessions_message_gaps_and_a_full_queue():
         return {"messageId": message_id, "sessionId": session,
                 "payload": [{"name": "gyroscope", "time": t_ns, "values": xyz(0, 0, 0.1)}]}
 
-    assert source.accept(batch("a", 1, T0))["ok"]
-    assert source.accept(batch("a", 4, T0 + 5_000_000))["ok"]  # 2 and 3 never arrived
-    assert source.accept(batch("b", 1, 10))["ok"]  # a new recording, its own clock
+    assert source.accept(batch("a", 0, T0))["ok"]
+    assert source.accept(batch("a", 3, T0 + 5_000_000))["ok"]  # 1 and 2 never arrived
+    assert source.accept(batch("b", 0, 10))["ok"]  # a new recording, its own clock
     refused = source.accept({"sessionId": "b", "payload": [batch("b", 2, 20)["payload"][0]] * 2})
     assert refused["ok"] is False and refused["error"] == "queue_full" and "queue full" in refused["reason"]
     with Running(source) as run:
@@ -197,6 +210,80 @@ def test_sessions_message_gaps_and_a_full_queue():
     assert status["missed_batches"] == 2 and status["sessions"] == 1 and status["refused_batches"] == 1
     t = [s.t for s in run.samples]
     assert t[1] == pytest.approx(0.005) and t[2] > t[1] and status["time"]["jump"] == 0
+
+
+def gyro_events(batches) -> int:
+    return sum(e["name"] == "gyroscope" for b in batches for e in b["payload"])
+
+
+def test_batches_pushed_out_of_order_are_all_integrated():
+    """Concurrent requests overtake each other: every batch is integrated, in messageId order."""
+    phone = PhoneSensors("random", spec=ImuSpec.ideal(), seed=12)
+    batches = bodies(SensorLoggerPusher(sensors=phone), 20)
+    shuffle = random.Random(3)
+    order = [k for start in range(0, 20, 5) for k in shuffle.sample(range(start, start + 5), 5)]
+    assert order != sorted(order)
+    source = SensorLoggerPushSource()
+    with Running(source) as run:
+        for k in order:
+            assert source.accept(batches[k])["ok"]
+        wait_for(lambda: len(run.samples) == gyro_events(batches), "every gyro event")
+    truth = Truth(phone, 5.0)
+    assert check_against_truth(run.samples, truth) == 0  # consecutive from the first: none dropped
+    status = source.status()
+    assert status["missed_batches"] == 0 and status["late_batches"] == 0 and status["merge"]["out_of_order"] == 0
+
+
+def test_a_batch_later_than_the_reorder_window_is_counted_late_not_missed():
+    phone = PhoneSensors("random", spec=ImuSpec.ideal(), seed=13)
+    batches = bodies(SensorLoggerPusher(sensors=phone), 4)
+    source = SensorLoggerPushSource()
+    source.REORDER_WAIT = 0.2  # s, short for the test
+    with Running(source) as run:
+        for k in (0, 2, 3):
+            source.accept(batches[k])
+        expected = gyro_events([batches[0], batches[2], batches[3]])
+        wait_for(lambda: len(run.samples) == expected, "the batches after the gap")
+        assert source.status()["missed_batches"] == 1
+        source.accept(batches[1])  # it did come, after its place was given up
+        source.accept(batches[3])  # and the app never repeats one, but a repeat is counted
+        wait_for(lambda: source.status()["late_batches"] == 1 and source.status()["duplicate_batches"] == 1, "late")
+    status = source.status()
+    assert status["missed_batches"] == 0 and len(run.samples) == expected and status["merge"]["out_of_order"] == 0
+
+
+def test_a_gap_is_given_up_once_the_window_is_full():
+    source = SensorLoggerPushSource()
+    window = source.REORDER_WINDOW
+
+    def batch(message_id):
+        return {"messageId": message_id, "sessionId": "s",
+                "payload": [{"name": "gyroscope", "time": T0 + message_id * 5_000_000, "values": xyz(0, 0, 0.1)}]}
+
+    with Running(source) as run:
+        source.accept(batch(0))
+        for k in range(2, window + 3):  # 1 never comes
+            source.accept(batch(k))
+        wait_for(lambda: len(run.samples) == window + 2, "every batch but the missing one")
+    assert source.status()["missed_batches"] == 1
+
+
+def test_ios_without_gravity_tells_the_user():
+    """No total acceleration on iOS: without the Gravity sensor only the gyro can be used, and the
+    phone's user is told once (the notice the endpoint answers as 499 text)."""
+    phone = PhoneSensors("static", spec=ImuSpec.ideal())
+    batches = bodies(SensorLoggerPusher(sensors=phone, platform="ios", gravity=False), 5)
+    source = SensorLoggerPushSource(platform="ios")
+    notices = [source.accept(b)["notice"] for b in batches]
+    assert notices == [None, None, GRAVITY_NOTICE, None, None] and "Gravity" in GRAVITY_NOTICE
+    with Running(source) as run:
+        wait_for(lambda: len(run.samples) == gyro_events(batches), "samples")
+    status = source.status()
+    assert all(s.acc is None for s in run.samples) and status["acc_without_gravity"] > 0
+    assert len(status["warnings"]) == 1 and "Gravity" in status["warnings"][0]
+    with_gravity = SensorLoggerPushSource(platform="ios")
+    pusher = SensorLoggerPusher(sensors=phone, platform="ios", session_id="another")
+    assert [with_gravity.accept(b)["notice"] for b in bodies(pusher, 5)] == [None] * 5
 
 
 def test_concurrent_accepts_are_all_counted():

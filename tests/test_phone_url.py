@@ -23,7 +23,8 @@ def test_phyphox_urls():
     s = open_source("phyphox://10.0.0.5")
     assert isinstance(s, PhyphoxSource) and s.port == 8080 and set(s.buffers) == {"gyr", "acc", "mag"}
     s = open_source("phyphox://10.0.0.5:80?gyro=wx,wy,wz,tw&acc=none&mag=none")
-    assert s.port == 80 and s.buffers == {"gyr": ("wx", "wy", "wz", "tw")}
+    assert s.port == 80 and s.buffers == {"gyr": ("wx", "wy", "wz", "tw")} and not s.start
+    assert open_source("phyphox://10.0.0.5?start=true").start
 
 
 def test_sensorlogger_urls():
@@ -50,6 +51,7 @@ def test_sensorlogger_urls():
     ("phyphox://phone?gyro=none", "gyro must be 4"),
     ("phyphox://phone?acc=a,b%26c,d,e", "acc must be 4"),
     ("phyphox://phone?max_age=1&max_age=2", "option 'max_age' given twice"),
+    ("phyphox://phone?start=maybe", "start must be true or false"),
     ("sensorlogger://phone", "takes no address"),
     ("sensorlogger:?platform=windows", "platform must be one of android, ios, got 'windows'"),
     ("sensorlogger:?standardised=maybe", "standardised must be true or false"),

@@ -42,7 +42,11 @@ def angle_to_truth(doc) -> float:
 
 @pytest.mark.parametrize("app", ["sensorserver", "phyphox"])
 def test_phone_apps_the_service_connects_to(app):
-    emulator = (SensorServerEmulator if app == "sensorserver" else PhyphoxEmulator)(phone()).start()
+    # as the README sets the apps up: SensorServer at 5000 us, phyphox measuring
+    if app == "sensorserver":
+        emulator = SensorServerEmulator(phone(), sampling_period_us=5000).start()
+    else:
+        emulator = PhyphoxEmulator(phone(), measuring=True).start()
     try:
         tracker = Tracker(open_source(f"{app}://127.0.0.1:{emulator.port}"), FusionFilter())
         with running_server(create_app(tracker)) as url:
@@ -69,6 +73,22 @@ def test_sensor_logger_pushes_to_the_service():
     assert doc["mode"] == "marg" and doc["source"] == "sensorlogger"
     assert angle_to_truth(doc) < 0.5
     assert health["source"]["bad_batches"] == 1 and health["source"]["batches"] > 5
+    assert pusher.replies[200] == pusher.posts and pusher.notice is None
+
+
+def test_sensor_logger_on_ios_without_gravity_is_told_so_by_a_499():
+    tracker = Tracker(open_source("sensorlogger:?platform=ios"), FusionFilter())
+    with running_server(create_app(tracker)) as url:
+        pusher = SensorLoggerPusher(url + "/push/sensorlogger", phone(), platform="ios", gravity=False, interval=0.1)
+        pusher.start()
+        try:
+            wait_for_json(url + "/health", lambda doc: doc["source"]["batches"] >= 5, what="5 batches")
+        finally:
+            pusher.stop()
+        _, health = get_json(url + "/health")
+        _, doc = get_json(url + "/orientation")
+    assert pusher.notice is not None and "Gravity" in pusher.notice and pusher.replies[499] == 1
+    assert doc["mode"] == "gyro" and "Gravity" in health["source"]["warnings"][0]
 
 
 def test_push_endpoint_exists_only_while_a_push_source_runs():

@@ -25,11 +25,25 @@ default) acceleration and gravity have the opposite sign, so they are negated; p
 ``platform="ios", standardised=True`` for a phone with the option on. The push body does not
 say which platform sent it, so the option is the user's.
 
+iOS sends no total acceleration (the app's UNITS.md: "On iOS, only Accelerometer.csv is
+logged"): acceleration with gravity then needs the app's Gravity sensor enabled. While a
+session pushes acceleration without any gravity, ``warnings`` says so and one reply (per
+session) carries a ``notice``, which the endpoint answers as a 499 with text: Sensor Logger
+shows such a text to its user (PUSHING.md); every other accepted batch is answered 200.
+
+Order: the app's documentation warns that "messages can be received out-of-order"
+(PUSHING.md); ``messageId`` counts them (from 0). ``run`` puts each session's batches back in
+``messageId`` order: a batch that arrives early waits until those before it have come, for
+at most ``REORDER_WAIT`` s of host time or ``REORDER_WINDOW`` waiting batches; then the
+missing ones are given up (``missed_batches``) and the ones waiting are delivered. One that
+still comes after that is ``late`` (dropped: its time is already integrated; no longer
+missed); a repeated ``messageId`` is a ``duplicate``. Batches without a messageId are
+delivered as they come.
+
 Time: t = (time - time of the first entry of the session) / 1e9 s, in integers. Each
 batch's entries are put in time order (entries at one instant: gravity, then
 acceleration and magnetometer, then the gyro) before merging, since the app groups them by
-sensor. A new ``sessionId`` restarts the merger and rebases the time; a ``messageId`` that
-skips ahead counts the missing batches (``missed_batches``).
+sensor. A new ``sessionId`` restarts the merger and rebases the time.
 
 ``accept`` rejects, with a reason and without raising: a body that is not JSON or not an
 object, a ``payload`` that is not a list, and each entry that is not an object, has no
@@ -45,6 +59,7 @@ from __future__ import annotations
 import json
 import math
 import threading
+import time
 from collections import deque
 
 from imutrack.orientation.sample import Vec3
@@ -72,6 +87,10 @@ ENTRY_VALUES = {
 # Order of entries at one instant: what the gyro sample needs comes before it.
 _ORDER = {"gravity": 0, "totalacceleration": 1, "accelerometer": 1, "magnetometer": 2, "orientation": 3,
           "gyroscope": 4}
+#: Shown to the phone's user (a 499 reply's text) when acceleration comes without gravity.
+GRAVITY_NOTICE = ("imutrack: the acceleration pushed has no gravity in it (Sensor Logger on iOS sends none). "
+                  "Turn on the Gravity sensor in Sensor Logger and start a new recording; until then only the "
+                  "gyroscope is used.")
 
 
 class SensorLoggerPushSource(PushSource):
@@ -85,6 +104,9 @@ class SensorLoggerPushSource(PushSource):
     kind = "sensorlogger"
     push_path = "sensorlogger"
     WAIT = 0.1  # s, longest wait of run for a batch (bounds its reaction to stop)
+    REORDER_WAIT = 1.0  # s of host time an early batch waits for those before it
+    REORDER_WINDOW = 32  # batches waiting beyond which the missing ones are given up
+    NOTICE_AFTER = 3  # batches of a session with acceleration but no gravity before the notice
 
     def __init__(self, *, platform: str = "android", standardised: bool = False, max_age: float = 0.1,
                  max_queued: int = 100_000) -> None:
@@ -112,14 +134,23 @@ class SensorLoggerPushSource(PushSource):
         self.entries_rejected = 0
         self.entries_ignored = 0
         self.last_error: str | None = None
-        # state of run
+        self._pushing: str | None = None  # the session accept last saw ...
+        self._without_gravity = 0  # ... its batches with acceleration and no gravity so far (-1: noticed)
+        # state of run: the order of batches
+        self.missed_batches = 0
+        self.late_batches = 0
+        self.duplicate_batches = 0
+        self._ordering: str | None = None  # the session being put in order
+        self._held: dict[int, tuple] = {}  # messageId -> batch, waiting for those before it
+        self._held_since: float | None = None  # host time the waiting began
+        self._next_id: int | None = None  # the messageId due next (None: not known yet)
+        self._given_up: set[int] = set()  # messageIds counted as missed
+        # state of run: the samples
         self.session: str | None = None
         self.device: str | None = None
         self.sessions = 0
-        self.missed_batches = 0
         self.acc_without_gravity = 0
         self.reference: dict | None = None
-        self._message_id: int | None = None
         self._ns0: int | None = None
         self._total_seen = False
         self._gravity: tuple[float, Vec3] | None = None
@@ -138,22 +169,25 @@ class SensorLoggerPushSource(PushSource):
 
         Returns {"ok": bool, "error": None | "bad_body" | "queue_full", "accepted": n entries
         queued, "rejected": n bad entries, "ignored": n entries of unused sensors, "reason": str | None}
-        (the reason of the bad body, the full queue, or the first bad entry). An HTTP endpoint
-        answers 200 when ok, 400 for "bad_body", 503 for "queue_full".
+        (the reason of the bad body, the full queue, or the first bad entry), and "notice":
+        None or a text for the phone's user (the acceleration has no gravity: see the module
+        docstring). An HTTP endpoint answers 200 when ok (499 with the notice as text when
+        there is one), 400 for "bad_body", 503 for "queue_full".
         """
         batch, reason = _parse_body(body)
         if batch is None:
             with self._ready:
                 self.bad_batches += 1
                 self.last_error = reason
-            return {"ok": False, "error": "bad_body", "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason}
+            return {"ok": False, "error": "bad_body", "accepted": 0, "rejected": 0, "ignored": 0, "reason": reason,
+                    "notice": None}
         session, device, message_id, entries, rejected, ignored, entry_reason = batch
         with self._ready:
             if self._queued and self._queued + len(entries) > self.max_queued:
                 self.refused_batches += 1
                 self.last_error = "queue full: the source is not consuming batches"
                 return {"ok": False, "error": "queue_full", "accepted": 0, "rejected": 0, "ignored": 0,
-                        "reason": self.last_error}
+                        "reason": self.last_error, "notice": None}
             self.batches += 1
             self.entries_accepted += len(entries)
             self.entries_rejected += rejected
@@ -163,8 +197,25 @@ class SensorLoggerPushSource(PushSource):
             self._queue.append((session, device, message_id, entries))
             self._queued += len(entries)
             self._ready.notify()
+            notice = self._gravity_notice(session, {e[2] for e in entries})
         return {"ok": True, "error": None, "accepted": len(entries), "rejected": rejected, "ignored": ignored,
-                "reason": entry_reason}
+                "reason": entry_reason, "notice": notice}
+
+    def _gravity_notice(self, session: str, names: set[str]) -> str | None:
+        """GRAVITY_NOTICE once per session, when NOTICE_AFTER of its batches had acceleration but no
+        gravity (and no total acceleration) had come; else None. Under the lock."""
+        if session != self._pushing:
+            self._pushing, self._without_gravity = session, 0
+        if self._without_gravity < 0:
+            return None
+        if names & {"gravity", "totalacceleration"}:
+            self._without_gravity = -1  # gravity comes: nothing to say in this session
+        elif "accelerometer" in names:
+            self._without_gravity += 1
+            if self._without_gravity >= self.NOTICE_AFTER:
+                self._without_gravity = -1
+                return GRAVITY_NOTICE
+        return None
 
     # -- the source's side ---------------------------------------------------------------
     def run(self, sink: Sink, stop: threading.Event) -> None:
@@ -172,11 +223,68 @@ class SensorLoggerPushSource(PushSource):
             with self._ready:
                 if not self._queue:
                     self._ready.wait(self.WAIT)
-                batches = list(self._queue)
-                self._queue.clear()
-                self._queued = 0
-            for batch in batches:
-                self._deliver(*batch, sink)
+            self._drain(sink)
+        self._drain(sink, flush=True)  # what was accepted is delivered, in order
+
+    def _drain(self, sink: Sink, flush: bool = False) -> None:
+        """Put the queued batches in order and deliver those that are due (``flush``: all)."""
+        with self._ready:
+            batches = list(self._queue)
+            self._queue.clear()
+            self._queued = 0
+        now = time.monotonic()
+        for batch in batches:
+            self._arrive(batch, now, sink)
+        self._release(now, sink, flush)
+
+    def _arrive(self, batch: tuple, now: float, sink: Sink) -> None:
+        """One pushed batch, in arrival order: delivered, held until those before it come, or dropped as late."""
+        session, message_id = batch[0], batch[2]
+        if session != self._ordering:
+            self._release(now, sink, flush=True)  # the previous session's batches first
+            self._ordering, self._next_id, self._given_up = session, None, set()
+        if message_id is None:
+            self._deliver(batch, sink)
+            return
+        if self._next_id is not None and message_id < self._next_id:
+            if message_id in self._given_up:  # it did come, only too late
+                self._given_up.discard(message_id)
+                self.missed_batches -= 1
+                self.late_batches += 1
+            else:
+                self.duplicate_batches += 1
+            return
+        if message_id in self._held:
+            self.duplicate_batches += 1
+            return
+        if not self._held:
+            self._held_since = now
+        self._held[message_id] = batch
+        if self._next_id is None and message_id == 0:
+            self._next_id = 0  # the first message of a recording
+        self._release(now, sink)
+
+    def _release(self, now: float, sink: Sink, flush: bool = False) -> None:
+        """Deliver the held batches that are next in order; give up a gap that waited too long."""
+        held = self._held
+        while held:
+            overdue = (flush or len(held) > self.REORDER_WINDOW
+                       or (self._held_since is not None and now - self._held_since >= self.REORDER_WAIT))
+            if self._next_id is None or (self._next_id not in held and overdue):
+                if self._next_id is None and not overdue:
+                    return  # the first batches of a session joined midway: wait for any earlier one
+                first = min(held)
+                if self._next_id is not None:
+                    skipped = range(self._next_id, first)
+                    self.missed_batches += len(skipped)
+                    self._given_up.update(skipped)
+                    self._given_up = {k for k in self._given_up if k >= first - 10 * self.REORDER_WINDOW}
+                self._next_id = first
+            if self._next_id not in held:
+                return
+            self._deliver(held.pop(self._next_id), sink)
+            self._next_id += 1
+            self._held_since = now if held else None
 
     def status(self) -> dict:
         with self._ready:
@@ -198,26 +306,34 @@ class SensorLoggerPushSource(PushSource):
             "device": self.device,
             "sessions": self.sessions,
             "missed_batches": self.missed_batches,
+            "late_batches": self.late_batches,
+            "duplicate_batches": self.duplicate_batches,
+            "waiting_batches": len(self._held),
             "acc_without_gravity": self.acc_without_gravity,
             **received,
             **self._stream.stats(),
             "reference": self.reference,
+            "warnings": self.warnings(),
         }
 
-    def _deliver(self, session: str, device: str | None, message_id: int | None, entries: list, sink: Sink) -> None:
+    def warnings(self) -> list[str]:
+        """What the user should know or change on the phone, one sentence each."""
+        if self.acc_without_gravity and not self._total_seen and self._gravity is None:
+            return ["acceleration arrives without gravity and no Gravity entries come: turn on the Gravity sensor "
+                    "in Sensor Logger (iOS sends no total acceleration); only the gyroscope is used meanwhile"]
+        return []
+
+    def _deliver(self, batch: tuple, sink: Sink) -> None:
+        """One batch, in order: its entries become events (a new session restarts the stream)."""
+        session, device, _, entries = batch
         if session != self.session:
             if self.session is not None:
                 self.sessions += 1
             self.session, self.device = session, device
             self._stream.restart()
             self._ns0 = None
-            self._message_id = None
             self._total_seen = False
             self._gravity = None
-        if message_id is not None:
-            if self._message_id is not None and message_id > self._message_id + 1:
-                self.missed_batches += message_id - self._message_id - 1
-            self._message_id = message_id
         if self._ns0 is None and entries:
             self._ns0 = entries[0][0]
         ns0, sign, stream = self._ns0, self._acc_sign, self._stream

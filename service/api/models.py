@@ -98,6 +98,8 @@ class SourceHealthModel(BaseModel):
     reconnects: int | None = Field(None, description="successful reconnects after a lost link")
     last_error: str | None = Field(None, description="the last failure of the link or of the input")
     time: SourceTimeModel | None = Field(None, description="timestamp faults the source found, by kind")
+    warnings: list[str] | None = Field(None, description="what the user should change on the device, one sentence "
+                                                         "each (phone sources: e.g. the app's sampling rate)")
 
 
 class DroppedModel(_Closed):

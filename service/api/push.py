@@ -3,13 +3,16 @@
 ``create_app`` mounts this router, at ``/push/<source.push_path>``, only when the source
 accepts pushes (drivers.source.PushSource); otherwise the path is a 404 like any other.
 The body is read in chunks up to ``Settings.push_max_bytes`` (413 beyond) and parsed off
-the event loop, so streams and other requests go on meanwhile.
+the event loop, so streams and other requests go on meanwhile. An accepted body is answered
+200 with the counts, or, when the source has something to tell the phone's user (its
+``notice``), 499 with that text: Sensor Logger shows the text of a 499 reply to its user.
 """
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import PlainTextResponse
 
 from .deps import PushSourceDep, SettingsDep
 from .errors import ApiError, error_responses
@@ -21,6 +24,8 @@ router = APIRouter(tags=["push"])
 
 #: HTTP status of each refusal code of PushSource.accept.
 _REFUSED = {"bad_body": 400, "queue_full": 503}
+#: HTTP status of an accepted body that comes with a notice for the device's user (Sensor Logger shows it).
+NOTICE_STATUS = 499
 
 
 @router.post(
@@ -30,9 +35,10 @@ _REFUSED = {"bad_body": 400, "queue_full": 503}
         400: "not a body the source reads (error bad_body)",
         413: "the body is larger than push_max_bytes (error too_large)",
         503: "the source's queue is full: the body was refused (error queue_full)",
-    }),
+    }) | {NOTICE_STATUS: {"description": "accepted, with a text for the phone's user (e.g. turn on the "
+                                         "Gravity sensor), which Sensor Logger shows", "content": {"text/plain": {}}}},
 )
-async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict:
+async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict | PlainTextResponse:
     """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
     set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger)."""
     limit = settings.push_max_bytes
@@ -45,4 +51,6 @@ async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -
     if not result["ok"]:
         error = result["error"]
         raise ApiError(_REFUSED.get(error, 400), error, result["reason"] or error)
+    if result.get("notice"):
+        return PlainTextResponse(result["notice"], status_code=NOTICE_STATUS)
     return {key: result[key] for key in PushResultModel.model_fields}

@@ -2,7 +2,9 @@
 
 Ground truth is rebuilt from SimulatedImu with the parameters simulator.phone documents
 (gyro seed, acc seed + 1 and mag seed + 2; acc/mag jitter 0.2 periods), not taken from
-the emulator's bookkeeping.
+the emulator's bookkeeping. The apps round what they send: SensorServer's values are Java
+floats (``FLOAT32``), phyphox on Android writes 8 significant digits (``EIGHT_DIGITS``);
+the comparisons apply the same rounding to the truth.
 """
 
 from __future__ import annotations
@@ -19,6 +21,24 @@ from imutrack.simulator.imu import SimulatedImu
 from imutrack.simulator.phone import PhoneSensors
 
 from . import TIMEOUT
+
+
+def FLOAT32(values):
+    """Values as the Java floats SensorServer sends (float32)."""
+    return np.asarray(values, dtype=np.float64).astype(np.float32)
+
+
+def EIGHT_DIGITS(values):
+    """Values rounded to 8 significant digits, half-even, as phyphox on Android writes them."""
+    a = np.asarray(values, dtype=np.float64)
+    out = np.empty_like(a)
+    for index, v in np.ndenumerate(a):
+        out[index] = float(f"{v:.7e}") if v != 0 else 0.0
+    return out
+
+
+def EXACT(values):
+    return np.asarray(values, dtype=np.float64)
 
 
 class GarbageServer:
@@ -132,9 +152,9 @@ class Truth:
             batch, truth = imu.generate(duration)
             self.data[kind] = (batch.t, getattr(batch, kind), truth.q)
 
-    def gyro_index(self, gyr) -> int:
-        """Index of the gyro reading equal to ``gyr`` (exactly)."""
-        rows = np.flatnonzero((self.data["gyr"][1] == np.asarray(gyr)).all(axis=1))
+    def gyro_index(self, gyr, quantise=EXACT) -> int:
+        """Index of the gyro reading equal to ``gyr`` (exactly, once both are rounded by ``quantise``)."""
+        rows = np.flatnonzero((quantise(self.data["gyr"][1]) == quantise(gyr)).all(axis=1))
         assert len(rows) == 1, f"gyro reading {gyr} found {len(rows)} times in the truth"
         return int(rows[0])
 
@@ -147,20 +167,23 @@ class Truth:
         return tuple(values[j])
 
 
-def check_against_truth(samples, truth: Truth, max_age: float = 0.1, settle: float = 0.0):
+def check_against_truth(samples, truth: Truth, max_age: float = 0.1, settle: float = 0.0, quantise=EXACT,
+                        time_atol: float = 2e-8):
     """Delivered samples are consecutive gyro readings of the truth, with the right times and acc/mag.
 
     Returns the truth index of the first sample. Acc/mag are checked for samples more than
     ``settle`` s after the first (before it, readings sent before the first gyro may be missing).
+    quantise: the rounding the app applies to values (both sides are compared after it);
+    time_atol: s, the tolerance of the times relative to the first (the app's rounding of times).
     """
     assert len(samples) > 10
-    k0 = truth.gyro_index(samples[0].gyr)
+    k0 = truth.gyro_index(samples[0].gyr, quantise)
     t_true, gyr_true, _ = truth.data["gyr"]
     n = len(samples)
     gyr = np.array([s.gyr for s in samples])
-    np.testing.assert_array_equal(gyr, gyr_true[k0:k0 + n])
+    np.testing.assert_array_equal(quantise(gyr), quantise(gyr_true[k0:k0 + n]))
     t = np.array([s.t for s in samples])
-    np.testing.assert_allclose(t - t[0], t_true[k0:k0 + n] - t_true[k0], rtol=0, atol=2e-8)
+    np.testing.assert_allclose(t - t[0], t_true[k0:k0 + n] - t_true[k0], rtol=0, atol=time_atol)
     assert np.all(np.diff(t) > 0)
     t_first = t_true[k0]
     checked = 0
@@ -173,7 +196,7 @@ def check_against_truth(samples, truth: Truth, max_age: float = 0.1, settle: flo
             got = getattr(s, kind)
             assert (got is None) == (expected is None), f"sample {i}: {kind} {got} != {expected}"
             if got is not None:
-                np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(quantise(got), quantise(expected), rtol=0, atol=1e-12)
         checked += 1
     assert checked > 0
     return k0
