@@ -102,7 +102,7 @@ def test_the_openapi_document_gives_every_error_the_one_model():
     for path, operations in openapi["paths"].items():
         for method, operation in operations.items():
             for status, response in operation["responses"].items():
-                if int(status) >= 400:
+                if int(status) >= 400 and status != "499":  # 499: Sensor Logger's notice, a text for its user
                     errors += 1
                     schema = response["content"]["application/json"]["schema"]
                     assert schema["$ref"].endswith("/ErrorModel"), (method, path, status)
@@ -112,3 +112,4 @@ def test_the_openapi_document_gives_every_error_the_one_model():
     push = openapi["paths"]["/push/sensorlogger"]["post"]["responses"]
     assert push["200"]["content"]["application/json"]["schema"]["$ref"].endswith("/PushResultModel")
     assert {"400", "413", "503"} <= set(push)
+    assert "text/plain" in push["499"]["content"]  # accepted, with a notice Sensor Logger shows its user
