@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from imutrack.drivers.logs.sensorlogger import read_sensorlogger
-from imutrack.drivers.phone.sensorlogger import GRAVITY_NOTICE, SensorLoggerPushSource
+from imutrack.drivers.phone.sensorlogger import SensorLoggerPushSource
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.sample import Vec3
 from imutrack.simulator.imu import ImuSpec
@@ -275,7 +275,7 @@ def test_ios_without_gravity_tells_the_user():
     batches = bodies(SensorLoggerPusher(sensors=phone, platform="ios", gravity=False), 5)
     source = SensorLoggerPushSource(platform="ios")
     notices = [source.accept(b)["notice"] for b in batches]
-    assert notices == [None, None, GRAVITY_NOTICE, None, None] and "Gravity" in GRAVITY_NOTICE
+    assert notices[:2] + notices[3:] == [None] * 4 and "turn on the gravity sensor" in notices[2].lower()
     with Running(source) as run:
         wait_for(lambda: len(run.samples) == gyro_events(batches), "samples")
     status = source.status()

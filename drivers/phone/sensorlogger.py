@@ -38,7 +38,8 @@ at most ``REORDER_WAIT`` s of host time or ``REORDER_WINDOW`` waiting batches; t
 missing ones are given up (``missed_batches``) and the ones waiting are delivered. One that
 still comes after that is ``late`` (dropped: its time is already integrated; no longer
 missed); a repeated ``messageId`` is a ``duplicate``. Batches without a messageId are
-delivered as they come.
+delivered as they come. A recording's first message is 0; joining one midway (the service
+started after the phone), its first batches wait ``REORDER_WAIT`` s for any earlier one.
 
 Time: t = (time - time of the first entry of the session) / 1e9 s, in integers. Each
 batch's entries are put in time order (entries at one instant: gravity, then
