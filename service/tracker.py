@@ -21,10 +21,12 @@ import time
 from typing import Protocol
 
 from imutrack.drivers.source import Source
+from imutrack.orientation.fusion import Diagnostics
 from imutrack.orientation.sample import Sample
 from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
+from .coverage import FieldCoverage
 from .settings import DEFAULTS
 from .state import OrientationState
 
@@ -60,7 +62,7 @@ class Estimator(Protocol):
     @property
     def reference_frame(self) -> str: ...
 
-    def diagnostics(self) -> dict: ...
+    def diagnostics(self) -> Diagnostics: ...
 
     def reset(self) -> None: ...
 
@@ -71,6 +73,11 @@ class Estimator(Protocol):
 
 class Tracker:
     """Runs a source and an estimator; ``state`` is the latest estimate, ``health()`` the counters."""
+
+    #: s, the shortest time between two batches of the estimator thread, so at most 1000 states are
+    #: rendered and published a second: above 1 kHz the samples of a millisecond are stepped together
+    #: (each still at its own dt) and published once. Below that every sample is published on arrival.
+    MIN_BATCH_S = 0.001
 
     def __init__(self, source: Source, estimator: Estimator, *, buffer_capacity: int = DEFAULTS.buffer_capacity,
                  stale_after_s: float = DEFAULTS.stale_after_s) -> None:
@@ -84,11 +91,13 @@ class Tracker:
         nominal_period = 1.0 / rate if rate is not None and math.isfinite(rate) and rate > 0.0 else None
         self.clock = StepClock(nominal_period, max_gap_s=estimator.params.max_dt)
         self.state: OrientationState | None = None
+        #: The magnetometer readings' coverage of the sphere (GET /calibration, the page's point cloud).
+        self.coverage = FieldCoverage()
         self.integrated = 0
         self.source_error: str | None = None
         self.estimator_error: str | None = None
         self.estimator_restarts = 0
-        self._estimator_counts: dict = estimator.diagnostics()["counts"]
+        self._estimator_counts: dict[str, int] = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
         self._stop_reading = threading.Event()
@@ -118,19 +127,31 @@ class Tracker:
             thread.join(timeout)
 
     def _read(self) -> None:
+        sink = self.buffer.put
+        if self.source.waits_for_room:  # back-pressure instead of refusals
+            stop, put_waiting = self._stop_reading, self.buffer.put_waiting
+
+            def sink(sample: Sample) -> bool:
+                return put_waiting(sample, stop)
+
         try:
-            self.source.run(self.buffer.put, self._stop_reading)
+            self.source.run(sink, self._stop_reading)
         except Exception as exc:  # a broken source must not take the service down
             self.source_error = f"{type(exc).__name__}: {exc}"
         finally:
             self._reader_done.set()
 
     def _estimate(self) -> None:
+        clock, period = time.monotonic, self.MIN_BATCH_S
         while True:
             reader_done = self._reader_done.is_set()
             samples = self.buffer.drain(timeout=0.05)
             if samples:
+                started = clock()
                 self.process(samples)
+                rest = started + period - clock()
+                if rest > 0.0:  # let the next samples gather: one step and one publication for them all
+                    time.sleep(rest)
             elif reader_done:  # nothing can arrive any more, and nothing is left
                 return
 
@@ -156,12 +177,14 @@ class Tracker:
     def _process(self, samples: list[Sample]) -> None:
         step = self.clock.step
         estimator = self.estimator
+        add_field = self.coverage.add
         last = None
         for sample in samples:
             dt = step(sample.t)
             if dt is None:
                 continue
             estimator.step(sample, dt)
+            add_field(sample.mag)
             self.integrated += 1
             last = sample
         if last is None:
@@ -169,6 +192,7 @@ class Tracker:
         self._last_sample_monotonic = time.monotonic()
         self._last_sample = last
         self._publish(last)
+        self.coverage.refresh()
 
     def _publish(self, last: Sample) -> None:
         estimator = self.estimator
@@ -191,6 +215,16 @@ class Tracker:
         )
 
     # -- reporting -----------------------------------------------------------------
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Hz, the most estimates a second the tracker publishes: the source's nominal sample rate,
+        else the measured one; None while neither is known."""
+        rate = self.source.nominal_rate_hz
+        if rate is not None and math.isfinite(rate) and rate > 0.0:
+            return rate
+        period = self.clock.period
+        return 1.0 / period if period and math.isfinite(period) and period > 0.0 else None
 
     def health(self) -> dict:
         """Liveness and every counter, JSON-serialisable."""
@@ -220,4 +254,6 @@ class Tracker:
             # By kind: invalid, repeat, backward (dropped); gap, jump (used with dt = 0, not integrated over)
             "time_faults": time_faults,
             "last_sample_age_s": age,
+            # The calibration the source applies (drivers.calibrated), or None.
+            "calibration": source_status.get("calibration"),
         }

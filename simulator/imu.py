@@ -20,7 +20,19 @@ a trustworthy oracle: any remaining error of an estimator is its own.
 
 The accelerometer reads the specific force in the sensor frame,
 q(t_k)* (a_lin(t_k) + (0, 0, g)) q(t_k) + noise, and the magnetometer the earth
-field q(t_k)* m_E q(t_k) + noise, m_E = B (0, cos dip, -sin dip) in ENU.
+field q(t_k)* m_E q(t_k) + noise, m_E = B (0, cos dip, -sin dip) in ENU. Optional sensor
+errors (off by default): a gyro scale-factor error (1 + s_i) per axis, and a magnetometer
+latency d (the reading at t_k is the field at t_k - d, seen with q(t_k - d)).
+
+Calibration distortions (off by default; ``ImuSpec.distortion()`` lists them, and a log
+written by ``imutrack simulate`` records them in its notes, ``read_distortion``): the
+magnetometer reads S m + o (soft iron S, 3 x 3, and hard iron o, uT) instead of m, and the
+accelerometer k * f + o_a (scale k and offset o_a per axis) instead of the specific force f;
+the noise is added after them. The gyro's constant bias is ``gyro_bias``.
+
+Disturbances (``disturbances=``, see ``AttachedMagnet``, ``FieldAnomaly``, ``Tapping``,
+``Vibration``) add to the readings as functions of time only, so a run stays deterministic
+and streaming; none of them changes the ground truth.
 
 Output is deterministic and streaming: every noise source has its own generator,
 spawned from ``np.random.SeedSequence(seed)``, so the samples depend only on the
@@ -30,6 +42,7 @@ seed and the sample index, never on how the run is cut into batches.
 from __future__ import annotations
 
 import copy
+import json
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -39,7 +52,8 @@ import numpy as np
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.sample import SampleBatch
 
-__all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS"]
+__all__ = ["ImuSpec", "SimulatedImu", "Truth", "SENSORS", "AttachedMagnet", "FieldAnomaly", "Tapping",
+           "Vibration", "DISTORTION_NOTE", "distortion_note", "read_distortion"]
 
 SENSORS = frozenset({"gyr", "acc", "mag"})
 
@@ -48,6 +62,7 @@ _STREAMS = ("jitter", "gyr", "bias_walk", "acc", "mag")
 
 _NON_NEGATIVE = (
     "gyro_noise_density", "gyro_bias_walk", "accel_noise_density", "mag_noise", "earth_field_uT", "gravity",
+    "mag_delay_s",
 )
 
 
@@ -65,6 +80,14 @@ class ImuSpec:
     earth_field_uT: magnitude B of the earth's magnetic field, uT.
     dip_deg: inclination of the field below the horizontal, deg (positive: points down).
     gravity: magnitude of gravity, m/s^2.
+    gyro_scale_error: relative scale-factor error of each gyro axis (the gyro reads
+        (1 + s_i) times the rate), default none.
+    mag_delay_s: magnetometer latency, s: its reading at t is the field at t - mag_delay_s.
+    mag_hard_iron_uT: hard-iron offset o (x, y, z), uT, added to the magnetometer.
+    mag_soft_iron: soft-iron matrix S, 9 numbers row by row (default identity): the
+        magnetometer reads S m + o.
+    acc_offset_m_s2: accelerometer offset per axis, m/s^2.
+    acc_scale: accelerometer scale factor per axis (default 1): it reads scale * f + offset.
     """
 
     gyro_noise_density: float = math.radians(0.007)
@@ -75,12 +98,22 @@ class ImuSpec:
     earth_field_uT: float = 50.0
     dip_deg: float = 60.0
     gravity: float = 9.80665
+    gyro_scale_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_delay_s: float = 0.0
+    mag_hard_iron_uT: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mag_soft_iron: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    acc_offset_m_s2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    acc_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def __post_init__(self) -> None:
-        bias = tuple(float(b) for b in self.gyro_bias)
-        if len(bias) != 3 or not all(math.isfinite(b) for b in bias):
-            raise ValueError(f"gyro_bias must be 3 finite numbers, got {self.gyro_bias!r}")
-        object.__setattr__(self, "gyro_bias", bias)
+        for name, count in (("gyro_bias", 3), ("gyro_scale_error", 3), ("mag_hard_iron_uT", 3), ("mag_soft_iron", 9),
+                            ("acc_offset_m_s2", 3), ("acc_scale", 3)):
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != count or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{name} must be {count} finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, values)
+        if abs(np.linalg.det(np.reshape(self.mag_soft_iron, (3, 3)))) < 1e-6:
+            raise ValueError(f"mag_soft_iron must be invertible, got {self.mag_soft_iron!r}")
         for name in _NON_NEGATIVE:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -95,11 +128,125 @@ class ImuSpec:
                        accel_noise_density=0.0, mag_noise=0.0)
         return cls(**{**perfect, **overrides})
 
+    def distortion(self) -> dict:
+        """The calibration distortions and the constant gyro bias, JSON-safe (the truth a
+        calibration should recover): names as the ImuSpec fields, soft iron as 3 rows."""
+        s = self.mag_soft_iron
+        return {
+            "mag_hard_iron_uT": list(self.mag_hard_iron_uT),
+            "mag_soft_iron": [list(s[0:3]), list(s[3:6]), list(s[6:9])],
+            "gyro_bias_rad_s": list(self.gyro_bias),
+            "acc_offset_m_s2": list(self.acc_offset_m_s2),
+            "acc_scale": list(self.acc_scale),
+            "earth_field_uT": self.earth_field_uT,
+            "dip_deg": self.dip_deg,
+        }
+
     @property
     def earth_field(self) -> np.ndarray:
         """The earth's magnetic field in ENU, uT: B (0, cos dip, -sin dip)."""
         dip = math.radians(self.dip_deg)
         return self.earth_field_uT * np.array([0.0, math.cos(dip), -math.sin(dip)])
+
+
+def _window(t: np.ndarray, start: float, end: float, ramp: float) -> np.ndarray:
+    """1 inside [start, end], 0 outside, with raised-cosine ramps of ``ramp`` s at both ends."""
+    if ramp <= 0.0:
+        return ((t >= start) & (t < end)).astype(np.float64)
+    up = np.clip((t - start) / ramp, 0.0, 1.0)
+    down = np.clip((end - t) / ramp, 0.0, 1.0)
+    return 0.25 * (1.0 - np.cos(np.pi * up)) * (1.0 - np.cos(np.pi * down))
+
+
+@dataclass(frozen=True)
+class AttachedMagnet:
+    """A magnet fixed to the sensor from start_s to end_s: a hard-iron offset ``offset_uT``
+    (x, y, z, sensor frame) added to the magnetometer, appearing and leaving over ramp_s."""
+
+    offset_uT: tuple[float, float, float]
+    start_s: float = 0.0
+    end_s: float = math.inf
+    ramp_s: float = 0.2
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        if mag is not None:
+            mag += _window(t, self.start_s, self.end_s, self.ramp_s)[:, None] * np.asarray(self.offset_uT)
+
+
+@dataclass(frozen=True)
+class FieldAnomaly:
+    """A stationary magnet or piece of iron along the path: a field ``field_uT`` (ENU) fixed
+    in the earth frame, felt from start_s to end_s (the stretch of the path near it), with
+    raised-cosine ramps of ramp_s as the sensor comes and goes."""
+
+    field_uT: tuple[float, float, float]
+    start_s: float
+    end_s: float
+    ramp_s: float = 0.5
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        if mag is not None:
+            field = _window(t, self.start_s, self.end_s, self.ramp_s)[:, None] * np.asarray(self.field_uT)
+            mag += quat.rotate(quat.conjugate(q), field)
+
+
+@dataclass(frozen=True)
+class Tapping:
+    """Finger taps every ``interval_s`` from start_s to end_s: each a half-sine impulse of
+    ``peak_m_s2`` lasting ``duration_s`` on the accelerometer along a direction fixed per tap
+    (seeded by ``seed`` and the tap's number), and one full sine period of ``gyr_peak_rad_s``
+    on the gyro (a jolt that leaves the orientation unchanged)."""
+
+    interval_s: float = 1.0
+    peak_m_s2: float = 30.0
+    duration_s: float = 0.01
+    gyr_peak_rad_s: float = 0.5
+    start_s: float = 0.0
+    end_s: float = math.inf
+    seed: int = 0
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        n = np.floor((t - self.start_s) / self.interval_s)
+        u = t - self.start_s - n * self.interval_s
+        on = (u < self.duration_s) & (t >= self.start_s) & (t < self.end_s)
+        if not np.any(on):
+            return
+        phase = np.pi * u[on] / self.duration_s
+        dirs = np.array([_tap_direction(self.seed, int(k)) for k in n[on]])
+        if acc is not None:
+            acc[on] += self.peak_m_s2 * np.sin(phase)[:, None] * dirs
+        gyr[on] += self.gyr_peak_rad_s * np.sin(2.0 * phase)[:, None] * dirs[:, ::-1]
+
+
+def _tap_direction(seed: int, k: int) -> np.ndarray:
+    v = np.random.default_rng([seed, k]).standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+@dataclass(frozen=True)
+class Vibration:
+    """A vibrating motor (a phone) on the sensor from start_s to end_s: sinusoidal acceleration
+    of ``amplitude_m_s2`` per axis at ``frequency_hz`` (sensor frame, axis phases 0, 2pi/3,
+    4pi/3), and a rocking about the fixed axis (1, 1, 1) / sqrt(3) at rate amplitude
+    ``gyr_amplitude_rad_s`` (zero mean, about one axis, so it adds no coning drift: the
+    orientation is unchanged to within gyr_amplitude / (2 pi f))."""
+
+    frequency_hz: float = 150.0
+    amplitude_m_s2: float = 3.0
+    gyr_amplitude_rad_s: float = 0.2
+    start_s: float = 0.0
+    end_s: float = math.inf
+
+    def apply(self, t, q, gyr, acc, mag) -> None:
+        on = ((t >= self.start_s) & (t < self.end_s))[:, None]
+        phase = TWO_PI * self.frequency_hz * t[:, None] + np.array([0.0, TWO_PI / 3, 2 * TWO_PI / 3])
+        wave = np.where(on, np.sin(phase), 0.0)
+        if acc is not None:
+            acc += self.amplitude_m_s2 * wave
+        gyr += self.gyr_amplitude_rad_s / math.sqrt(3.0) * wave[:, :1]
+
+
+TWO_PI = 2.0 * math.pi
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,11 +268,12 @@ class SimulatedImu:
     rate_hz: nominal sample rate, Hz. spec: the error model (ImuSpec). seed: selects
     the noise and jitter. jitter_s: standard deviation of the timestamp jitter, s.
     sensors: which of "gyr", "acc", "mag" are present ("gyr" is required); the
-    others are None in the batches.
+    others are None in the batches. disturbances: AttachedMagnet, FieldAnomaly, Tapping,
+    Vibration (any object with apply(t, q, gyr, acc, mag) adding to the readings in place).
     """
 
     def __init__(self, profile, rate_hz: float = 200.0, spec: ImuSpec = ImuSpec(), seed: int = 0,
-                 jitter_s: float = 0.0, sensors=SENSORS) -> None:
+                 jitter_s: float = 0.0, sensors=SENSORS, disturbances=()) -> None:
         sensors = frozenset(sensors)
         allowed = ", ".join(sorted(SENSORS))
         if not (math.isfinite(rate_hz) and rate_hz > 0.0):
@@ -140,6 +288,7 @@ class SimulatedImu:
         self.seed = seed
         self.jitter_s = float(jitter_s)
         self.sensors = sensors
+        self.disturbances = tuple(disturbances)
         self.reset()
 
     def reset(self) -> None:
@@ -175,17 +324,26 @@ class SimulatedImu:
         walk = np.cumsum(np.vstack((self._walk, walk_steps)), axis=0)[1:]
         bias = np.asarray(spec.gyro_bias) + walk
         gyr_sigma = spec.gyro_noise_density * math.sqrt(rate)
-        gyr = mean_rate + bias + gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
+        gyr_noise = gyr_sigma * self._rng["gyr"].standard_normal((n, 3))
+        gyr = mean_rate * (1.0 + np.asarray(spec.gyro_scale_error)) + bias + gyr_noise
 
         to_sensor = quat.conjugate(q)
         acc = mag = None
         if "acc" in self.sensors:
             specific_force = self.profile.linear_acceleration(t) + np.array([0.0, 0.0, spec.gravity])
             acc_sigma = spec.accel_noise_density * math.sqrt(rate)
-            acc = quat.rotate(to_sensor, specific_force) + acc_sigma * self._rng["acc"].standard_normal((n, 3))
+            felt = quat.rotate(to_sensor, specific_force) * np.asarray(spec.acc_scale)
+            felt += np.asarray(spec.acc_offset_m_s2)
+            acc = felt + acc_sigma * self._rng["acc"].standard_normal((n, 3))
         if "mag" in self.sensors:
             mag_noise = spec.mag_noise * self._rng["mag"].standard_normal((n, 3))
-            mag = quat.rotate(to_sensor, spec.earth_field) + mag_noise
+            seen = to_sensor  # the field is read with the orientation of mag_delay_s ago
+            if spec.mag_delay_s > 0.0:
+                seen = quat.conjugate(self.profile.orientation(t - spec.mag_delay_s))
+            field = quat.rotate(seen, spec.earth_field) @ np.reshape(spec.mag_soft_iron, (3, 3)).T
+            mag = field + np.asarray(spec.mag_hard_iron_uT) + mag_noise
+        for disturbance in self.disturbances:
+            disturbance.apply(t, q, gyr, acc, mag)
 
         self._next_k += n
         self._t_prev = float(t[-1])
@@ -216,3 +374,23 @@ class SimulatedImu:
             n = min(size, remaining)
             remaining -= n
             yield fresh.next_batch(n)
+
+
+#: How a log's notes carry ``ImuSpec.distortion()``: ``distortion=`` and one line of JSON.
+DISTORTION_NOTE = "distortion="
+
+
+def distortion_note(spec: ImuSpec) -> str:
+    """The note a simulated log carries: ``distortion={...}`` (compact JSON, no spaces)."""
+    return DISTORTION_NOTE + json.dumps(spec.distortion(), separators=(",", ":"))
+
+
+def read_distortion(notes) -> dict | None:
+    """The distortion recorded in a log's notes (a Recording's ``metadata["notes"]``), or None."""
+    for note in notes:
+        start = note.find(DISTORTION_NOTE)
+        if start >= 0:
+            text = note[start + len(DISTORTION_NOTE):]
+            value, _ = json.JSONDecoder().raw_decode(text)
+            return value
+    return None

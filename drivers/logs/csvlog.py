@@ -120,9 +120,12 @@ class CsvLogWriter:
     device, protocol, rate_hz, frame, start_time (ISO-8601 UTC; default now), time_base, notes;
     other keys are a ValueError. ``reference``: add the ref_q* columns. ``time_unit``: "s" (exact) or "ns" (rounded).
     An existing file is appended to if its header matches (else ValueError); a partial
-    last line in it is truncated first. A sample with a non-finite time or gyro value is not
-    written (it would make the log unreadable) and is counted in ``rows_rejected``; an
-    acc/mag/reference vector with a non-finite component is written as missing (empty fields).
+    last line in it is truncated first. A file this writer created (``created``) is removed
+    again when its header cannot be written (a full disk): no empty file is left behind.
+    ``rows_kept`` counts the rows known to be on disk (written and fsynced). A sample with a
+    non-finite time or gyro value is not written (it would make the log unreadable) and is
+    counted in ``rows_rejected``; an acc/mag/reference vector with a non-finite component is
+    written as missing (empty fields).
     """
 
     def __init__(
@@ -149,16 +152,25 @@ class CsvLogWriter:
         self.flush_interval_s = float(flush_interval_s)
         self.flush_rows = int(flush_rows)
         self._clock = clock
-        # (bytes of the file known to be on disk, rows not yet known to be): one attribute, so a
-        # single assignment updates both and an interruption anywhere leaves them consistent.
-        self._state: tuple[int, list[bytes]] = (0, [])
+        # (bytes of the file known to be written, blocks not yet known to be): one attribute, so a
+        # single assignment updates both and an interruption anywhere leaves them consistent. A block
+        # is (bytes, rows): whole rows ending in newlines, or the header (0 rows, written whole or not at all).
+        self._state: tuple[int, list[tuple[bytes, int]]] = (0, [])
         self._in_flush = False
         self._close_requested = False
         self.rows_written = 0
         self.rows_rejected = 0
-        self._pending_rows = 0  # rows buffered since the last flush
+        self.rows_kept = 0
+        self._pending_rows = 0  # rows buffered or written since the last fsync
+        self._unsynced_rows = 0  # rows written (flush(sync=False)) but not yet fsync'ed
         header = ",".join(self.columns) + "\n"
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_APPEND, 0o644)
+        flags = os.O_RDWR | os.O_CREAT | os.O_APPEND
+        try:
+            fd = os.open(self.path, flags | os.O_EXCL, 0o644)
+            self.created = True
+        except FileExistsError:
+            fd = os.open(self.path, flags, 0o644)
+            self.created = False
         self._fd: int | None = fd
         try:
             existing = _truncate_partial_line(fd)
@@ -170,11 +182,13 @@ class CsvLogWriter:
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
                 lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in METADATA_KEYS]
-                self._state[1].append(("".join(lines) + header).encode())
+                self._state[1].append((("".join(lines) + header).encode(), 0))
                 self.flush()
         except BaseException:
             os.close(fd)
             self._fd = None
+            if self.created:
+                os.unlink(self.path)
             raise
         self._last_flush = self._clock()
 
@@ -187,7 +201,7 @@ class CsvLogWriter:
         if found is not None and found + "\n" != header:
             raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
         if found is None:
-            self._state[1].append(header.encode())
+            self._state[1].append((header.encode(), 0))
 
     @property
     def closed(self) -> bool:
@@ -209,7 +223,7 @@ class CsvLogWriter:
         if self._reference:
             parts += _fields(reference, 4)
         rows = self._state[1]
-        rows.append((",".join(parts) + "\n").encode())  # one append: the buffer only ever holds whole rows
+        rows.append(((",".join(parts) + "\n").encode(), 1))  # one append: the buffer only ever holds whole rows
         self.rows_written += 1
         self._pending_rows += 1
         if self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
@@ -226,10 +240,11 @@ class CsvLogWriter:
             part = batch.slice(start, start + _BATCH_ROWS)
             ref = None if reference is None else np.asarray(reference)[start : start + _BATCH_ROWS]
             columns, rejected = log_columns(self.columns, part, ref if self._reference else None)
-            self._state[1].append(csv_rows(columns))  # one append of whole rows
+            kept = len(part) - rejected
+            self._state[1].append((csv_rows(columns), kept))  # one append of whole rows
             self.rows_rejected += rejected
-            self.rows_written += len(part) - rejected
-            self._pending_rows += len(part) - rejected
+            self.rows_written += kept
+            self._pending_rows += kept
             # Whole blocks go on to the file at once (a kill -9 then loses none of them); the fsync
             # follows the flush policy.
             due = self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s
@@ -238,7 +253,8 @@ class CsvLogWriter:
     def flush(self, *, sync: bool = True) -> None:
         """Write the buffered rows and fsync (``sync=False``: write only, e.g. to pass a bulk write on
         to the page cache without waiting for the disk). A call re-entered from a signal handler
-        returns at once.
+        returns at once. A write or fsync that fails (a full disk) raises its OSError after the file
+        is cut back to the last whole row written; those rows count as kept, the rest stay buffered.
 
         How much is already written is taken from the file size, not from os.write's return
         value, so a flush interrupted anywhere (KeyboardInterrupt, SystemExit from a handler)
@@ -248,15 +264,22 @@ class CsvLogWriter:
             return
         self._in_flush = True
         try:
-            base, rows = self._state
-            k = len(rows)
-            data = memoryview(rows[0] if k == 1 else b"".join(rows[:k]))
-            while (done := os.fstat(self._fd).st_size - base) < len(data):
-                os.write(self._fd, data[done:])
+            base, blocks = self._state
+            k = len(blocks)
+            data = memoryview(blocks[0][0] if k == 1 else b"".join(block for block, _ in blocks[:k]))
+            try:
+                while (done := os.fstat(self._fd).st_size - base) < len(data):
+                    os.write(self._fd, data[done:])
+                if sync:
+                    os.fsync(self._fd)
+            except OSError:  # a full disk: keep the whole rows that made it, and say so
+                self._keep_whole_rows(base, blocks[:k])
+                raise
+            self._state = (base + len(data), blocks[k:])
+            self._unsynced_rows += sum(rows for _, rows in blocks[:k])
             if sync:
-                os.fsync(self._fd)
-            self._state = (base + len(data), rows[k:])
-            if sync:
+                self.rows_kept += self._unsynced_rows
+                self._unsynced_rows = 0
                 self._pending_rows = 0
                 self._last_flush = self._clock()
         finally:
@@ -264,6 +287,34 @@ class CsvLogWriter:
             if self._close_requested:
                 self._close_requested = False
                 self.close()
+
+    def _keep_whole_rows(self, base: int, blocks: list[tuple[bytes, int]]) -> None:
+        """After a failed write: cut the file back to the last whole row written, fsync, count those rows
+        (and any written earlier without an fsync) as kept and drop them from the buffer (the rest stays
+        buffered for a later flush)."""
+        assert self._fd is not None
+        try:
+            done = os.fstat(self._fd).st_size - base
+            whole, rows, size = 0, 0, 0  # whole blocks written, rows in them and in a part of the next, bytes
+            rest: list[tuple[bytes, int]] = []
+            for block, count in blocks:
+                if size + len(block) <= done:
+                    whole, rows, size = whole + 1, rows + count, size + len(block)
+                    continue
+                cut = block.rfind(b"\n", 0, done - size) + 1 if count else 0  # a header goes whole
+                if cut:
+                    part = block.count(b"\n", 0, cut)
+                    whole, rows, size = whole + 1, rows + part, size + cut
+                    rest = [(block[cut:], count - part)]
+                break
+            os.ftruncate(self._fd, base + size)
+            os.fsync(self._fd)
+        except OSError:
+            return  # the file is as it is; rows_kept stays what is known
+        self.rows_kept += self._unsynced_rows + rows
+        self._pending_rows -= self._unsynced_rows + rows
+        self._unsynced_rows = 0
+        self._state = (base + size, rest + self._state[1][whole:])
 
     def close(self) -> None:
         """Flush and close; idempotent, safe from a signal handler or finally block."""

@@ -14,7 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from ..state import EULER_CONVENTION
 
-__all__ = ["DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
+__all__ = ["CalibrationModel",
+           "DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
            "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
 
 
@@ -98,6 +99,8 @@ class SourceHealthModel(BaseModel):
     reconnects: int | None = Field(None, description="successful reconnects after a lost link")
     last_error: str | None = Field(None, description="the last failure of the link or of the input")
     time: SourceTimeModel | None = Field(None, description="timestamp faults the source found, by kind")
+    warnings: list[str] | None = Field(None, description="what the user should change on the device, one sentence "
+                                                         "each (phone sources: e.g. the app's sampling rate)")
 
 
 class DroppedModel(_Closed):
@@ -118,6 +121,40 @@ class TimeFaultsModel(FaultCountsModel):
     the new clock) use it with dt = 0, not integrated over."""
 
 
+class CalibrationModel(_Closed):
+    """The calibration applied to the source's samples (``?calibration=FILE``)."""
+
+    file: str = Field(description="the calibration file")
+    device: str = Field(description="the device it was made for")
+    date: str = Field(description="when it was made, ISO-8601 UTC")
+    sensors: list[str] = Field(description="the sensors it corrects, of gyr, acc, mag")
+    mag: dict[str, float | list[float] | None] | None = Field(
+        None, description="hard iron offset_uT, field_uT, residual_rms_uT, coverage (0..1)")
+    gyro: dict[str, list[float]] | None = Field(None, description="bias_rad_s")
+    acc: dict[str, list[float]] | None = Field(None, description="offset_m_s2, scale")
+
+
+class CoverageModel(_Closed):
+    """The magnetometer readings seen so far and how well they cover the sphere (service.coverage)."""
+
+    points_uT: list[list[float]] = Field(
+        description="readings (x, y, z) at least 2 uT apart, uT, sensor frame, the last 1500")
+    count: int = Field(description="how many points")
+    coverage: float | None = Field(
+        description="fraction 0..1 of 288 equal-area direction bins visited (null: no fit yet)")
+    residual_rms_uT: float | None = Field(description="RMS distance of the points from the fitted ellipsoid, uT")
+    field_uT: float | None = Field(description="fitted field strength, uT")
+    centre_uT: list[float] | None = Field(description="fitted hard-iron offset (x, y, z), uT")
+    problem: str | None = Field(description="why there is no fit yet (null: there is one)")
+
+
+class CalibrationDocumentModel(_Closed):
+    """GET /calibration: the calibration in force and the magnetometer's coverage of the sphere."""
+
+    calibration: CalibrationModel | None = Field(description="the calibration in force, as in /health (null: none)")
+    coverage: CoverageModel
+
+
 class HealthModel(_Closed):
     status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
     live: bool = Field(description="the source is live and delivered a sample recently")
@@ -128,6 +165,7 @@ class HealthModel(_Closed):
     samples: SamplesModel
     time_faults: TimeFaultsModel
     last_sample_age_s: float | None = Field(description="s since the last integrated sample (null: none yet)")
+    calibration: CalibrationModel | None = Field(None, description="the calibration in force (null: none)")
 
 
 class PushResultModel(_Closed):

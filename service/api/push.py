@@ -1,40 +1,62 @@
 """POST /push/<name>: the body a device pushes, handed to the running PushSource's ``accept``.
 
-``create_app`` mounts this router, at ``/push/<source.push_path>``, only when the source
-accepts pushes (drivers.source.PushSource); otherwise the path is a 404 like any other.
-The body is read in chunks up to ``Settings.push_max_bytes`` (413 beyond) and parsed off
-the event loop, so streams and other requests go on meanwhile.
+``create_app`` mounts the router of ``router_for(source)``, at ``/push/<source.push_path>``,
+only when the source accepts pushes (drivers.source.PushSource); otherwise the path is a 404
+like any other. The body must be ``Content-Type: application/json`` (415 otherwise; the
+OpenAPI document gives the source's ``body_schema``), is read in chunks up to
+``Settings.push_max_bytes`` (413 beyond) and parsed off the event loop, so streams and other
+requests go on meanwhile. A batch is either queued whole or refused with a status (413 larger
+than the source ever queues, 503 while its queue is full): nothing accepted is dropped. An
+accepted body is answered 200 with the counts, or, when the source has something to tell the
+phone's user (its ``notice``), 499 with that text: Sensor Logger shows the text of a 499 reply
+to its user.
 """
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import PlainTextResponse
 
-from .deps import PushSourceDep, SettingsDep
+from imutrack.drivers.source import PushSource
+
+from .deps import PushSourceDep, SettingsDep, require_json
 from .errors import ApiError, error_responses
 from .models import PushResultModel
 
-__all__ = ["router"]
-
-router = APIRouter(tags=["push"])
+__all__ = ["router_for"]
 
 #: HTTP status of each refusal code of PushSource.accept.
-_REFUSED = {"bad_body": 400, "queue_full": 503}
+_REFUSED = {"bad_body": 400, "too_large": 413, "queue_full": 503}
+#: HTTP status of an accepted body that comes with a notice for the device's user (Sensor Logger shows it).
+NOTICE_STATUS = 499
 
 
-@router.post(
-    "",
-    response_model=PushResultModel,
-    responses=error_responses({
-        400: "not a body the source reads (error bad_body)",
-        413: "the body is larger than push_max_bytes (error too_large)",
-        503: "the source's queue is full: the body was refused (error queue_full)",
-    }),
-)
-async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict:
+def router_for(source: PushSource) -> APIRouter:
+    """The push endpoint of ``source``, its request body documented by ``source.body_schema``."""
+    router = APIRouter(tags=["push"])
+    router.post(
+        "",
+        response_model=PushResultModel,
+        dependencies=[Depends(require_json)],
+        responses=error_responses({
+            400: "not a body the source reads (error bad_body)",
+            413: "the body is larger than push_max_bytes, or has more entries than the source queues "
+                 "(error too_large)",
+            415: "the body is not Content-Type: application/json (error unsupported_media_type)",
+            503: "the source's queue is full: the body was refused, send it again later (error queue_full)",
+        }) | {NOTICE_STATUS: {"description": "accepted, with a text for the phone's user (e.g. turn on the "
+                                             "Gravity sensor), which Sensor Logger shows",
+                              "content": {"text/plain": {"schema": {"type": "string"}}}}},
+        openapi_extra={"requestBody": {"required": True, "content": {
+            "application/json": {"schema": source.body_schema}}}},
+    )(push)
+    return router
+
+
+async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict | PlainTextResponse:
     """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
-    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger)."""
+    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond loopback)."""
     limit = settings.push_max_bytes
     body = bytearray()
     async for chunk in request.stream():
@@ -45,4 +67,6 @@ async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -
     if not result["ok"]:
         error = result["error"]
         raise ApiError(_REFUSED.get(error, 400), error, result["reason"] or error)
+    if result.get("notice"):
+        return PlainTextResponse(result["notice"], status_code=NOTICE_STATUS)
     return {key: result[key] for key in PushResultModel.model_fields}

@@ -1,7 +1,8 @@
-"""What the subcommands share: stopping on signals, a clear one-line error, a progress bar."""
+"""What the subcommands share: stopping on signals, warnings on stderr, a progress bar, prefetching."""
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 import threading
@@ -11,7 +12,19 @@ from typing import TypeVar
 
 T = TypeVar("T")
 
-__all__ = ["prefetched", "progress_bar", "stop_on_signals"]
+__all__ = ["log_warnings", "prefetched", "progress_bar", "stop_on_signals"]
+
+
+def log_warnings() -> None:
+    """Print the warnings of imutrack's loggers (e.g. a source that cannot connect yet) on stderr,
+    one line each: ``imutrack: <message>``."""
+    logger = logging.getLogger("imutrack")
+    if not logger.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("imutrack: %(message)s"))
+        logger.addHandler(handler)
+        logger.setLevel(logging.WARNING)
+        logger.propagate = False
 
 
 def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> None:

@@ -6,6 +6,8 @@
     imutrack estimate 'archive/*.csv' -o results/ -j 2              # many logs: one output each, a summary table
     imutrack estimate trial.hdf5 --compare --json                   # a machine-readable report on stdout
     imutrack estimate trial.hdf5 -o est.csv --offline               # acausal: uses future samples too
+    imutrack estimate trial.hdf5 --compare --params tuned.toml      # FusionParams from a file
+    imutrack estimate 'archive/*.csv' --calibration wt901.toml -o results/   # calibrated first (imutrack calibrate)
 
 The outputs are described in estimate_job.py. ``--compare`` (logs that carry a reference
 orientation: BROAD, EuRoC ground truth, a phone's or a ROS message's own orientation, a simulator
@@ -62,6 +64,8 @@ def add_parser(commands) -> None:
                      help="estimator mode (default: auto, from the sensors in the log)")
     est.add_argument("--params", metavar="FILE",
                      help="estimator parameters: a JSON or TOML file of FusionParams names and values")
+    est.add_argument("--calibration", metavar="FILE.toml",
+                     help="a calibration file (imutrack calibrate) applied to the log's samples first")
     est.add_argument("--offline", action="store_true", help="acausal estimate: use past and future samples")
     est.add_argument("--euler", action="store_true", help="add yaw_deg, pitch_deg, roll_deg (intrinsic ZYX)")
     est.add_argument("--bias", action="store_true", help="add the estimated gyro bias, rad/s")
@@ -82,11 +86,17 @@ def _jobs(args: argparse.Namespace) -> tuple[list[Job], list[str], bool]:
     fmt = output_format_of(args.output, args.output_format)
     outputs = plan_outputs(logs, args.output, fmt, many)
     params = None if args.params is None else load_params(args.params)
+    calibration = None
+    if args.calibration:
+        from imutrack.drivers.calibration_file import read_calibration
+
+        calibration = read_calibration(args.calibration)  # read once; applied in each job
     given = (("format", args.format), ("protocol", args.protocol), ("rate_hz", args.rate), ("topic", args.topic),
              ("mag_topic", args.mag_topic))
     options = {k: v for k, v in given if v is not None}
     jobs = [Job(log, out, fmt, options, args.mode, args.offline, params, args.params, args.euler, args.bias,
-                args.flags, args.compare, args.plot) for log, out in zip(logs, outputs)]
+                args.flags, args.compare, args.plot, calibration, args.calibration)
+            for log, out in zip(logs, outputs)]
     return jobs, skipped, many
 
 

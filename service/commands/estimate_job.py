@@ -17,6 +17,7 @@ import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from imutrack.errors import ImutrackError, LogFormatError, require
 from imutrack.orientation import quaternion as quat
 from imutrack.orientation.fusion import FusionParams, fuse
 from imutrack.orientation.metrics import error_angles, rmse_deg
+
+if TYPE_CHECKING:
+    from imutrack.orientation.calibration import Calibration
 
 __all__ = ["Job", "run_job", "warm_up", "estimate_recording", "OUTPUT_FORMATS", "PHASES"]
 
@@ -52,6 +56,9 @@ class Job:
     flags: bool = False
     compare: bool = False
     plot: str | None = None
+    #: Applied to the log's batch before estimating (``imutrack calibrate``'s file, read by the caller).
+    calibration: Calibration | None = None
+    calibration_file: str | None = None
 
 
 def estimate_recording(recording, mode: str = "auto", offline: bool = False, align_to_reference: bool = False,
@@ -102,6 +109,8 @@ def _facts(job: Job, result) -> dict[str, str]:
              "frame": result.frame}
     if job.params_file:
         facts["params"] = job.params_file
+    if job.calibration_file:
+        facts["calibration"] = job.calibration_file
     facts["quaternion"] = "(w, x, y, z), sensor-to-earth; Euler: intrinsic ZYX, degrees"
     return facts
 
@@ -177,6 +186,8 @@ def run_job(job: Job, advance: Callable[[str], None] | None = None) -> dict:
         step("reading")
         if len(recording) == 0:
             raise LogFormatError(job.log, "no samples")
+        if job.calibration is not None:
+            recording.batch = job.calibration.apply_batch(recording.batch)
         meta = recording.metadata
         t = recording.batch.t
         row.update(format=recording.format, samples=len(recording), duration_s=float(t[-1] - t[0]),
