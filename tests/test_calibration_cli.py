@@ -1,6 +1,7 @@
 """imutrack calibrate end to end, as a user runs it: simulated distorted logs, the file, estimate
 --calibration, ?calibration= on a source URL (/health says so), and a live session on a pty."""
 
+import json
 import math
 import re
 import signal
@@ -82,6 +83,55 @@ def test_calibrate_then_estimate_tracks_as_well_as_undistorted(logs):
     assert raw > 10.0 > 2 * calibrated
     status, out, err = run_imutrack("estimate", distorted, "--calibration", cal, "--compare")
     assert status == 0 and "RMSE total" in out
+
+
+def test_estimate_calibration_over_many_logs_in_workers(logs, tmp_path):
+    """--calibration with several logs, -j 2, Parquet outputs and --json: each log is calibrated once, in its
+    worker, to the same numbers as one log's CSV run, and the outputs name the calibration file."""
+    pq = pytest.importorskip("pyarrow.parquet")
+    folder, distorted, clean = logs
+    cal = tmp_path / "gyro.toml"
+    write_calibration(cal, Calibration(device="test", gyro=GyroCalibration(bias_rad_s=BIAS)))
+    out = tmp_path / "results"
+    status, stdout, err = run_imutrack("estimate", distorted, clean, "-o", out, "--output-format", "parquet",
+                                       "-j", 2, "--calibration", cal, "--compare", "--json", "--bias")
+    assert status == 0, err
+    report = json.loads(stdout)
+    assert report["failed"] == 0 and [r["file"] for r in report["files"]] == [str(distorted), str(clean)]
+    for log in (distorted, clean):
+        single, raw = tmp_path / f"{log.stem}.csv", tmp_path / f"{log.stem}-raw.csv"
+        assert run_imutrack("estimate", log, "-o", single, "--calibration", cal, "--bias")[0] == 0
+        assert run_imutrack("estimate", log, "-o", raw, "--bias")[0] == 0
+        data, q = read_estimate(single)
+        table = pq.read_table(out / f"{log.stem}.parquet")
+        parallel = np.stack([table.column(c).to_numpy() for c in ("qw", "qx", "qy", "qz")], axis=1)
+        assert parallel.tobytes() == q.tobytes()
+        # The gyro bias the filter is left to estimate (median of the last 5 s): BIAS without the
+        # calibration, about zero with it.
+        axes = ("bias_x_rad_s", "bias_y_rad_s", "bias_z_rad_s")
+        left = [np.median(data[c][-1000:]) for c in axes]
+        uncalibrated = [np.median(read_estimate(raw)[0][c][-1000:]) for c in axes]
+        np.testing.assert_allclose(uncalibrated, BIAS, atol=2e-3)
+        np.testing.assert_allclose(left, 0.0, atol=2e-3)
+        kv = {k.decode(): v.decode() for k, v in pq.read_metadata(out / f"{log.stem}.parquet").metadata.items()}
+        assert kv["calibration"] == str(cal)
+        assert f"# calibration: {cal}" in single.read_text().splitlines()[:8]
+
+
+def test_simulate_parquet_output_keeps_the_distortion(tmp_path):
+    """simulate --output LOG.parquet: the same samples as the CSV log, bit for bit, and the same distortion note."""
+    csv_log, parquet_log = tmp_path / "d.csv", tmp_path / "d.parquet"
+    for path in (csv_log, parquet_log):
+        status, _, err = run_imutrack("simulate", "--duration", 2, "--seed", 5, "-o", path, *DISTORT,
+                                      "--acc-offset", "0.1,-0.2,0.05", "--acc-scale", "1.01,0.99,1.0")
+        assert status == 0, err
+    from_csv, from_parquet = open_log(csv_log), open_log(parquet_log)
+    truth = read_distortion(from_parquet.metadata["notes"])
+    assert truth == read_distortion(from_csv.metadata["notes"])
+    assert truth["mag_hard_iron_uT"] == list(HARD) and truth["acc_scale"] == [1.01, 0.99, 1.0]
+    for name in ("t", "gyr", "acc", "mag"):
+        assert getattr(from_parquet.batch, name).tobytes() == getattr(from_csv.batch, name).tobytes(), name
+    assert from_parquet.reference.tobytes() == from_csv.reference.tobytes()
 
 
 def test_too_little_motion_is_refused_in_one_line(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import errno
 import os
 import signal
 import subprocess
@@ -309,3 +310,58 @@ def test_interrupt_mid_flush_then_close_in_finally_completes_the_file(tmp_path, 
     assert w.closed
     rec = read_imutrack_csv(path)
     assert rec.batch.t.tolist() == [s.t for s in samples(20)] and rec.metadata["skipped_rows"] == 0
+
+
+
+@pytest.mark.parametrize("room", [0, 1, 700, 5_000, 12_345, 40_000])
+@pytest.mark.parametrize("bulk", [True, False], ids=["write_batch", "write"])
+def test_a_full_disk_keeps_whole_rows_and_the_rest_stays_buffered(tmp_path, monkeypatch, room, bulk):
+    """The disk fills ``room`` bytes after the header, in the middle of a block of rows: the flush raises,
+    the file ends at the last whole row, ``rows_kept`` counts its rows; once there is room again,
+    close() writes the rest, and the file is byte for byte the log written without a full disk."""
+    batch = SampleBatch.from_samples(samples(900))
+    parts = [batch.slice(k, k + 150) for k in range(0, 900, 150)]
+
+    def open_writer(path) -> CsvLogWriter:
+        return CsvLogWriter(path, ("gyr", "acc", "mag"), {"start_time": "2026-01-01T00:00:00.000000Z"},
+                            flush_rows=400, flush_interval_s=1e9)
+
+    def feed(w: CsvLogWriter, part: SampleBatch) -> None:
+        if bulk:
+            w.write_batch(part)  # a block of 150 rows, written at once, fsync'ed every 400 rows
+        else:
+            for sample in part.samples():
+                w.write(sample)  # flushed and fsync'ed every 400 rows
+
+    with open_writer(tmp_path / "expected.csv") as w:
+        for part in parts:
+            feed(w, part)
+    expected = (tmp_path / "expected.csv").read_bytes()
+    header_size = expected.index(b"\n", expected.index(b"\nt_s,") + 1) + 1
+    capacity = [header_size + room]
+    real_write = os.write
+
+    def disk_write(fd, data):
+        free = capacity[0] - os.fstat(fd).st_size
+        if free <= 0:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real_write(fd, bytes(data[:free]))
+
+    monkeypatch.setattr(csvlog.os, "write", disk_write)
+    path = tmp_path / "log.csv"
+    w = open_writer(path)
+    with pytest.raises(OSError, match="No space left"):
+        for part in parts:
+            feed(w, part)
+    on_disk = path.read_bytes()
+    assert expected.startswith(on_disk) and on_disk.endswith(b"\n")
+    longest = max(map(len, expected.splitlines(keepends=True)))
+    assert capacity[0] - longest < len(on_disk) <= capacity[0]  # every whole row that fitted, no partial one
+    assert w.rows_kept == on_disk.count(b"\n") - on_disk[:header_size].count(b"\n")
+    assert w.rows_kept < w.rows_written < 900  # the disk filled with rows buffered and more to come
+    capacity[0] = 1 << 40  # room again: the samples not yet taken follow
+    for start in range(w.rows_written, 900, 150):
+        feed(w, batch.slice(start, start + 150))
+    w.close()
+    assert path.read_bytes() == expected
+    assert w.rows_kept == w.rows_written == 900
