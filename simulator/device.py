@@ -39,6 +39,6 @@ class SimulatedDevice:
         self.samples_sent += 1
         return written is None or written == len(data)
 
-    def run(self, stop: threading.Event) -> None:
-        """Stream until ``stop`` is set."""
-        self.source.stream(self._deliver, stop)
+    def run(self, stop: threading.Event, count: int | None = None) -> None:
+        """Stream until ``stop`` is set, or ``count`` samples are sent if given."""
+        self.source.stream(self._deliver, stop, count)

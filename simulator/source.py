@@ -80,15 +80,20 @@ class SimSource(Source):
     def run(self, sink: Sink, stop: threading.Event) -> None:
         self.stream(lambda sample, _q: sink(sample), stop)
 
-    def stream(self, deliver: Callable[[Sample, tuple], bool], stop: threading.Event) -> None:
-        """Like run, but ``deliver(sample, q_true)`` also gets the true orientation (w, x, y, z)."""
+    def stream(self, deliver: Callable[[Sample, tuple], bool], stop: threading.Event, count: int | None = None) -> None:
+        """Like run, but ``deliver(sample, q_true)`` also gets the true orientation (w, x, y, z);
+        ``count``: return after that many samples (a duration of simulated time, however busy the host)."""
         chunk = max(1, round(self.rate_hz * self.CHUNK_S))
+        left = count
         start = time.monotonic()
         t0 = None
         self._live = True
         try:
-            while not stop.is_set():
-                batch, truth = self.imu.next_batch(chunk)
+            while not stop.is_set() and (left is None or left > 0):
+                n = chunk if left is None else min(chunk, left)
+                if left is not None:
+                    left -= n
+                batch, truth = self.imu.next_batch(n)
                 for sample, q_true in zip(batch.samples(), truth.q.tolist()):
                     if t0 is None:
                         t0 = sample.t

@@ -153,13 +153,14 @@ def test_broad_trial_estimates_and_replays(tmp_path, broad_trials):
 
 
 def test_raw_capture_estimates_and_replays(tmp_path):
-    """Bytes of a device (here the simulator speaking imutrack lines) decode through the parser."""
+    """Bytes of a device (here the simulator speaking imutrack lines) decode through the parser: every
+    sample of the 1 s of simulated time (200 at 200 Hz; --duration counts samples, not wall time)."""
     capture = tmp_path / "capture.bin"
     with open(capture, "wb") as out:
         subprocess.run([IMUTRACK, "simulate", "--protocol", "imutrack", "--duration", "1", "--speed", "20"],
                        cwd=REPO, stdout=out, timeout=60, check=True)
     q = estimates_and_replays(tmp_path, capture, ("--protocol", "imutrack"), "&protocol=imutrack")
-    assert len(q) == len(open_log(capture, protocol="imutrack")) >= 190
+    assert len(q) == len(open_log(capture, protocol="imutrack")) == 200
 
 
 def test_gyro_only_compare_reproduces_the_broad_figure(broad_trials):

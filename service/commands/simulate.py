@@ -160,13 +160,17 @@ def run(args: argparse.Namespace) -> int:
         source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=spec, speed=args.speed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
+        raise UsageError(f"--duration must be a finite number of seconds >= 0, got {args.duration:g}")
     if args.output:
         return _write_log(source, args.output, 60.0 if args.duration is None else args.duration)
     from imutrack.simulator.device import SimulatedDevice
     from imutrack.simulator.pty import PtyDevice
 
     stop = threading.Event()
-    stop_on_signals(stop, None if args.duration is None else args.duration / args.speed)
+    stop_on_signals(stop)
+    # --duration is simulated time: exactly that many samples, however busy the host is.
+    count = None if args.duration is None else round(args.duration * source.rate_hz)
     options = _options(args.option)
     if not args.pty:
         out = sys.stdout.buffer
@@ -177,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
             return len(data)
 
         try:
-            SimulatedDevice(source, args.protocol, write, **options).run(stop)
+            SimulatedDevice(source, args.protocol, write, **options).run(stop, count)
         except (ValueError, TypeError) as exc:
             raise UsageError(str(exc)) from None
         except BrokenPipeError:
@@ -191,5 +195,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
         url = _serial_url(device.name, args.protocol, options, args.rate)
         print(f"  serve it with: imutrack serve --source '{url}'", flush=True)
-        simulated.run(stop)
+        simulated.run(stop, count)
     return 0
