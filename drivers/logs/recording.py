@@ -8,14 +8,23 @@ import numpy as np
 
 from imutrack.orientation.sample import SampleBatch
 
-__all__ = ["Recording"]
+__all__ = ["Recording", "finite_rows"]
+
+
+def finite_rows(a: np.ndarray) -> np.ndarray:
+    """(N,) bool: the rows of ``a`` (N, k) whose every component is finite (column by column: several
+    times faster than reducing over the short axis)."""
+    keep = np.isfinite(a[:, 0])
+    for j in range(1, a.shape[1]):
+        keep &= np.isfinite(a[:, j])
+    return keep
 
 
 def _whole_rows(a: np.ndarray | None) -> np.ndarray | None:
     """``a`` with every row that has a non-finite component set entirely to NaN (a missing reading)."""
     if a is None:
         return None
-    partial = ~np.isfinite(a).all(axis=1)
+    partial = ~finite_rows(a)
     if not partial.any():
         return a
     a = np.array(a, dtype=np.float64)
@@ -37,9 +46,11 @@ class Recording:
       or None.
     * ``metadata``: at least ``format``, ``path``, ``device``, ``rate_hz`` (nominal if the log states
       it, else the median measured rate), ``frame`` (sensor frame), ``notes`` (list of str: what the
-      reader converted, skipped or assumed), ``skipped_rows`` (truncated rows dropped).
-    * ``format``: the format name, e.g. "imutrack-csv", "broad", "euroc", "sensorlogger",
-      "phyphox", "xio".
+      reader converted, skipped or assumed), ``skipped_rows`` (rows dropped: a truncated last row;
+      in imutrack logs also rows whose time or gyro is not finite); imutrack logs also give
+      ``missing_readings`` (acc / mag / reference readings read as missing for a nan or inf).
+    * ``format``: the format name, e.g. "imutrack-csv", "imutrack-parquet", "broad", "euroc",
+      "sensorlogger", "phyphox", "xio", "rosbag".
     """
 
     batch: SampleBatch

@@ -6,13 +6,17 @@ like any other. The body must be ``Content-Type: application/json`` (415 otherwi
 OpenAPI document gives the source's ``body_schema``), is read in chunks up to
 ``Settings.push_max_bytes`` (413 beyond) and parsed off the event loop, so streams and other
 requests go on meanwhile. A batch is either queued whole or refused with a status (413 larger
-than the source ever queues, 503 while its queue is full): nothing accepted is dropped.
+than the source ever queues, 503 while its queue is full): nothing accepted is dropped. An
+accepted body is answered 200 with the counts, or, when the source has something to tell the
+phone's user (its ``notice``), 499 with that text: Sensor Logger shows the text of a 499 reply
+to its user.
 """
 
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import PlainTextResponse
 
 from imutrack.drivers.source import PushSource
 
@@ -24,12 +28,14 @@ __all__ = ["router_for"]
 
 #: HTTP status of each refusal code of PushSource.accept.
 _REFUSED = {"bad_body": 400, "too_large": 413, "queue_full": 503}
+#: HTTP status of an accepted body that comes with a notice for the device's user (Sensor Logger shows it).
+NOTICE_STATUS = 499
 
 
 def router_for(source: PushSource) -> APIRouter:
     """The push endpoint of ``source``, its request body documented by ``source.body_schema``."""
 
-    async def push(request: Request, settings: SettingsDep) -> dict:
+    async def push(request: Request, settings: SettingsDep) -> dict | PlainTextResponse:
         """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
         set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond
         loopback; a device of a rig also at /devices/NAME/push/sensorlogger)."""
@@ -46,14 +52,16 @@ def router_for(source: PushSource) -> APIRouter:
                  "(error too_large)",
             415: "the body is not Content-Type: application/json (error unsupported_media_type)",
             503: "the source's queue is full: the body was refused, send it again later (error queue_full)",
-        }),
+        }) | {NOTICE_STATUS: {"description": "accepted, with a text for the phone's user (e.g. turn on the "
+                                             "Gravity sensor), which Sensor Logger shows",
+                              "content": {"text/plain": {"schema": {"type": "string"}}}}},
         openapi_extra={"requestBody": {"required": True, "content": {
             "application/json": {"schema": source.body_schema}}}},
     )(push)
     return router
 
 
-async def accept(request: Request, source: PushSource, settings) -> dict:
+async def accept(request: Request, source: PushSource, settings) -> dict | PlainTextResponse:
     """Read the body (bounded), hand it to ``source.accept`` off the event loop, answer its result."""
     limit = settings.push_max_bytes
     body = bytearray()
@@ -65,4 +73,6 @@ async def accept(request: Request, source: PushSource, settings) -> dict:
     if not result["ok"]:
         error = result["error"]
         raise ApiError(_REFUSED.get(error, 400), error, result["reason"] or error)
+    if result.get("notice"):
+        return PlainTextResponse(result["notice"], status_code=NOTICE_STATUS)
     return {key: result[key] for key in PushResultModel.model_fields}
