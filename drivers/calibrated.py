@@ -45,6 +45,10 @@ class CalibratedSource(Source):
     def nominal_rate_hz(self) -> float | None:
         return self.inner.nominal_rate_hz
 
+    @property
+    def playback(self):
+        return self.inner.playback
+
     def run(self, sink: Sink, stop: threading.Event) -> None:
         correct = self._correct
         self.inner.run(lambda sample: sink(correct(sample)), stop)

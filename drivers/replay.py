@@ -15,10 +15,19 @@ by n * (duration + one period) so they keep increasing. A sample the sink refuse
 estimator's buffer is full) is offered again after ``RETRY_S``, counted in
 ``status()["waits"]``: a file loses nothing (``samples`` counts those delivered, and there are
 no ``drops``). ``open_url`` opens a ``replay:`` URL.
+
+Playback can be steered while it runs, from any thread (the HTTP API's /replay endpoints,
+service.api.replay): ``pause``, ``resume``, ``set_speed``, ``set_loop`` and ``seek`` (to a time
+from the log's start). Every jump of playback, a seek or a loop back to the start, continues the
+delivered times one period after the last one (a loop is a seek to 0 at the end), so the
+estimator never sees time go back; ``reference_at(t)`` maps a delivered time back to its row and
+gives the log's reference orientation there (for the error plot of the live page).
 """
 
 from __future__ import annotations
 
+import bisect
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -36,6 +45,9 @@ from .source import Sink, Source
 from .url import BOOLEAN, TEXT, Choice, Number, Option, SourceUrl
 
 __all__ = ["ReplaySource", "URL_OPTIONS", "open_url"]
+
+#: Stretches of playback remembered for ``reference_at`` (the estimator is never that many jumps behind).
+_SEGMENTS = 64
 
 
 def _timeline(t: np.ndarray, gyr: np.ndarray, gap_factor: float) -> tuple[np.ndarray, dict, float]:
@@ -79,11 +91,7 @@ class ReplaySource(Source):
         gap_factor: float = 5.0,
         **open_options,
     ) -> None:
-        if speed != "max":
-            speed = float(speed)
-            if not (np.isfinite(speed) and speed > 0):
-                raise ValueError(f"speed must be a positive number or 'max', got {speed!r}")
-        self.speed = speed
+        self.speed = _checked_speed(speed)
         self.loop = bool(loop)
         if isinstance(path_or_recording, Recording):
             self.recording = path_or_recording
@@ -106,12 +114,30 @@ class ReplaySource(Source):
             period = 1.0 / rate if rate else 1.0
         self.period = period
         self.duration = float(t[-1] - t[0]) if len(t) else 0.0
+        reference = self.recording.reference
+        if reference is not None:
+            valid = np.all(np.isfinite(reference), axis=1)
+            if self.recording.reference_valid is not None:
+                valid &= self.recording.reference_valid
+            rows = [tuple(r) if ok else None for r, ok in zip(reference[self._rows].tolist(), valid[self._rows])]
+            self._reference: list | None = rows if any(r is not None for r in rows) else None
+        else:
+            self._reference = None
         self.position = 0
         self.loops = 0
         self.waits = 0
         self.samples = 0
         self._live = False
         self._ended = False
+        # The controls: set by any thread under _control; run() looks when _changes moves.
+        self._control = threading.Condition()
+        self._changes = 0
+        self._paused = False
+        self._seek_to: int | None = None
+        self._t_out: float | None = None  # the last delivered time, s
+        #: (first delivered time, offset) of each stretch of playback since a jump (seek, loop), the last few.
+        self._segments: tuple[tuple[float, float], ...] = ()
+        self._segment_starts: list[float] = []
 
     @property
     def name(self) -> str:
@@ -136,51 +162,150 @@ class ReplaySource(Source):
             None if m is None or m[0] != m[0] else Vec3(*m),
         )
 
-    def _wait_until(self, target: float, stop: threading.Event) -> None:
-        while not stop.is_set():
+    def _wait_until(self, target: float, stop: threading.Event, changes: int) -> None:
+        """Sleep until ``clock()`` reaches target, ``stop`` is set or a control changes (``changes`` is old)."""
+        while not stop.is_set() and self._changes == changes:
             remaining = target - self._clock()
             if remaining <= 0:
                 return
             self._sleep(min(remaining, self._max_sleep))
 
+    def _jump(self, k: int, offset: float | None = None) -> float:
+        """Playback moves to row k (a seek, or a loop back to 0): the time offset that continues the
+        delivered times one period after the last one (``offset`` if given: the same, summed once
+        per loop), recorded for ``reference_at``."""
+        if offset is None:
+            offset = 0.0 if self._t_out is None else self._t_out + self.period - self._t[k]
+        start = self._t[k] + offset
+        self._segments = (*self._segments[-(_SEGMENTS - 1):], (start, offset))
+        self._segment_starts = [first for first, _ in self._segments]
+        return offset
+
     def run(self, sink: Sink, stop: threading.Event) -> None:
-        """Deliver the samples to ``sink`` until the end (no loop) or until ``stop`` is set."""
+        """Deliver the samples to ``sink`` until the end (no loop) or until ``stop`` is set; the
+        controls (pause, resume, set_speed, seek, set_loop) take effect before the next sample."""
         n = len(self._t)
         if n == 0:
             self._ended = True
             return
         self._live = True
         try:
-            t0 = self._t[0]
-            start = self._clock()
-            span = self.duration + self.period
+            k = 0
+            offset = self._jump(0)
+            changes = self._changes
+            anchor_wall, anchor_t = self._clock(), self._t[0]  # pacing: stream time anchor_t at anchor_wall
             while not stop.is_set():
-                offset = self.loops * span
-                for k in range(n):
+                if self._changes != changes:  # a control: seek, pause, speed; pacing starts again from now
+                    with self._control:
+                        changes = self._changes
+                        seek, self._seek_to = self._seek_to, None
+                        paused = self._paused
+                    if seek is not None:
+                        k = seek
+                        offset = self._jump(k)
+                    if paused:
+                        with self._control:
+                            if self._changes == changes:
+                                self._control.wait(self._max_sleep)
+                        changes -= 1  # look again (resumed, or still paused)
+                        continue
+                    anchor_wall, anchor_t = self._clock(), self._t[min(k, n - 1)] + offset
+                if k >= n:
+                    if not self.loop:
+                        self._ended = True
+                        return
+                    self.loops += 1
+                    k = 0
+                    offset = self._jump(0, offset + self.duration + self.period)
+                t = self._t[k] + offset
+                speed = self.speed
+                if speed != "max":
+                    self._wait_until(anchor_wall + (t - anchor_t) / speed, stop, changes)
                     if stop.is_set():
                         return
-                    if self.speed != "max":
-                        self._wait_until(start + (self._t[k] + offset - t0) / self.speed, stop)
-                        if stop.is_set():
-                            return
-                    self.position = k + 1
-                    sample = self._sample(k, offset)
-                    # A file can wait for a busy estimator (a device could not): a refused
-                    # sample is offered again, so nothing is lost even at speed=max.
-                    while not sink(sample):
-                        self.waits += 1
-                        if stop.wait(self.RETRY_S):
-                            return
-                    self.samples += 1
-                if not self.loop:
-                    self._ended = True
-                    return
-                self.loops += 1
+                    if self._changes != changes:
+                        continue
+                self.position = k + 1
+                sample = self._sample(k, offset)
+                # A file can wait for a busy estimator (a device could not): a refused
+                # sample is offered again, so nothing is lost even at speed=max.
+                while not sink(sample):
+                    self.waits += 1
+                    if stop.wait(self.RETRY_S):
+                        return
+                self._t_out = t
+                self.samples += 1
+                k += 1
         finally:
             self._live = False
 
+    # -- the controls (thread-safe: any thread; they take effect before the next sample) -----------
+
+    def _changed(self) -> None:
+        self._changes += 1
+        self._control.notify_all()
+
+    def pause(self) -> None:
+        """Hold playback: no sample is delivered until ``resume``."""
+        with self._control:
+            self._paused = True
+            self._changed()
+
+    def resume(self) -> None:
+        """Go on from where playback was paused, at the current speed."""
+        with self._control:
+            self._paused = False
+            self._changed()
+
+    def set_speed(self, speed: float | str) -> None:
+        """Playback rate from now on: a number > 0 (2.0: twice as fast) or "max"; ValueError otherwise."""
+        speed = _checked_speed(speed)
+        with self._control:
+            self.speed = speed
+            self._changed()
+
+    def set_loop(self, loop: bool) -> None:
+        """Rewind at the end (True) or end there (False)."""
+        with self._control:
+            self.loop = bool(loop)
+            self._changed()
+
+    def seek(self, t_s: float) -> None:
+        """Go on from the first sample at or after ``t_s`` s from the log's first sample (0..duration_s;
+        ValueError outside). The delivered times go on increasing (one period after the last one), so
+        the estimator sees no time fault; the orientation continues from where it was."""
+        if not (math.isfinite(t_s) and 0.0 <= t_s <= self.duration):
+            raise ValueError(f"seek to 0..{self.duration:.3f} s from the start, got {t_s!r}")
+        k = min(bisect.bisect_left(self._t, self._t[0] + t_s - 1e-12), len(self._t) - 1)
+        with self._control:
+            self._seek_to = k
+            self._changed()
+
+    def reference_at(self, t: float) -> tuple[float, float, float, float] | None:
+        """The log's reference orientation (w, x, y, z) of the sample delivered at time ``t`` (s, as
+        delivered: seeks and loops included), or None (the log has none, or not for that row)."""
+        if self._reference is None or not self._segments:
+            return None
+        segments = self._segments
+        which = bisect.bisect_right(self._segment_starts, t + 1e-9) - 1
+        if which < 0 or which >= len(segments):
+            return None
+        log_t = t - segments[which][1]
+        k = min(bisect.bisect_left(self._t, log_t - 1e-9), len(self._t) - 1)
+        return self._reference[k]
+
+    @property
+    def has_reference(self) -> bool:
+        """The log carries a reference orientation (``reference_at`` gives it)."""
+        return self._reference is not None
+
+    @property
+    def playback(self) -> ReplaySource:
+        return self
+
     def status(self) -> dict:
         meta = self.recording.metadata
+        position_s = 0.0 if self.position == 0 else self._t[self.position - 1] - self._t[0]
         return {
             "live": self._live,
             "samples": self.samples,
@@ -188,14 +313,27 @@ class ReplaySource(Source):
             "format": self.recording.format,
             "position": self.position,
             "total": len(self._t),
+            "position_s": position_s,
+            "duration_s": self.duration,
             "speed": self.speed,
             "loop": self.loop,
+            "paused": self._paused,
             "loops": self.loops,
             "waits": self.waits,
+            "has_reference": self._reference is not None,
             "time": {**self.faults, "period_s": self.period},
             "skipped_rows": meta.get("skipped_rows", 0),
             "ended": self._ended,
         }
+
+
+def _checked_speed(speed: float | str) -> float | str:
+    if speed == "max":
+        return "max"
+    value = float(speed)
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"speed must be a positive number or 'max', got {speed!r}")
+    return value
 
 
 #: The options of ``replay:`` URLs (see ``open_url``).

@@ -33,8 +33,12 @@ from __future__ import annotations
 import threading
 from abc import ABC, abstractmethod
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from imutrack.orientation.sample import Sample
+
+if TYPE_CHECKING:
+    from .replay import ReplaySource
 
 __all__ = ["PushSource", "Sink", "Source"]
 
@@ -65,6 +69,11 @@ class Source(ABC):
     @property
     def nominal_rate_hz(self) -> float | None:
         """The rate the source is configured for, if known."""
+        return None
+
+    @property
+    def playback(self) -> ReplaySource | None:
+        """The controls of a source that plays a recording back (pause, seek, ...: drivers.replay), else None."""
         return None
 
     @abstractmethod

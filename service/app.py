@@ -11,8 +11,13 @@
     POST /reset        restart the estimator (it re-initialises from the next samples)
     POST /tare         ?kind=heading: the current heading becomes zero;
                        ?kind=full: the current orientation becomes the identity
-    DELETE /tare       remove the tare offset
-    /devices/NAME/...  each of orientation, stream, ws, health, calibration, reset, tare for the device NAME
+    DELETE /tare       remove the tare offset (undo a tare)
+    GET /history       the recent past (10 s, 60 s, 5 min) decimated to min/max/last per time bucket, for
+                       the page's plots (service.history; also /history/stream, WS /history/ws)
+    GET /replay        a replay: source's playback; POST /replay/pause, /resume, /speed?speed=,
+                       /seek?t_s=, /loop?loop= steer it (409 not_replay for other sources)
+    /devices/NAME/...  each of orientation, stream, ws, health, calibration, reset, tare, history, replay
+                       for the device NAME
                        (404 unknown_device naming the known ones); the routes above mean the first device
     GET /relative      ?from=A&to=B: B's sensor frame in A's, q_rel = conj(q_A) * q_B, its angle and the
                        Euler or joint angles of ?sequence= (also /relative/stream, WS /relative/ws)
@@ -35,7 +40,7 @@ from fastapi.middleware.cors import CORSMiddleware
 from imutrack.drivers.source import PushSource
 from imutrack.errors import ConfigError
 
-from .api import calibration, control, docs, health, orientation, page, push, relative, sockets
+from .api import calibration, control, docs, health, history, orientation, page, push, relative, replay, sockets
 from .api import devices as devices_api
 from .api.deps import device_path
 from .api.errors import EXCEPTION_HANDLERS, error_responses
@@ -68,7 +73,7 @@ _STATE_CHANGING = error_responses({403: "sent by a page of another origin (error
 _UNKNOWN_DEVICE = error_responses({404: "no device of that name (error unknown_device; detail: the devices)",
                                    422: "a parameter is not valid (error invalid_request)"})
 #: The routers each device has under /devices/{name}/ as well.
-_PER_DEVICE = (orientation, health, calibration, control)
+_PER_DEVICE = (orientation, health, calibration, control, history, replay)
 
 
 def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> FastAPI:
@@ -100,10 +105,11 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
     changing = {**_GUARDED, **_STATE_CHANGING}
     included = [(orientation.router, "", _GUARDED), (health.router, "", _GUARDED), (page.router, "", _GUARDED),
                 (calibration.router, "", _GUARDED), (control.router, "", changing),
-                (devices_api.router, "", _GUARDED), (relative.router, "", _GUARDED)]
+                (devices_api.router, "", _GUARDED), (relative.router, "", _GUARDED),
+                (history.router, "", _GUARDED), (replay.router, "", changing)]
     for module in _PER_DEVICE:
         included.append((module.router, "/devices/{name}", {**_UNKNOWN_DEVICE,
-                                                             **(changing if module is control else _GUARDED)}))
+                                                             **(changing if module in (control, replay) else _GUARDED)}))
     push_paths: set[str] = set()
     for tracker in devices:
         source = tracker.source
@@ -116,6 +122,7 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
         app.router.routes.insert(0, hot)
     app.include_router(docs.router)
     app.include_router(sockets.router)
+    app.include_router(history.sockets)
     app.mount(docs.ASSETS, docs.assets())
     allow: dict[str, set[str]] = {}
     for router, prefix, responses in included:

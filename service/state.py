@@ -82,6 +82,11 @@ class OrientationState:
         self._documents: dict[tuple[str, bool], bytes] = {}
 
     @property
+    def diagnostics(self) -> Diagnostics:
+        """The estimator's diagnostics published with this state (FusionFilter.diagnostics)."""
+        return self._fields[5]
+
+    @property
     def json_bytes(self) -> bytes:
         """The default document: ENU, the estimator's sign."""
         return self.document()

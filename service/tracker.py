@@ -33,6 +33,7 @@ from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
 from .coverage import FieldCoverage
+from .history import History
 from .settings import DEFAULTS
 from .state import OrientationState
 
@@ -101,6 +102,10 @@ class Tracker:
         self.state: OrientationState | None = None
         #: The magnetometer readings' coverage of the sphere (GET /calibration, the page's point cloud).
         self.coverage = FieldCoverage()
+        #: The recent past, decimated per time bucket as each chunk is stepped (service.history: the plots).
+        playback = source.playback
+        self.history = History(name, playback.reference_at if playback is not None and playback.has_reference
+                               else None)
         self.integrated = 0
         self.source_error: str | None = None
         self.estimator_error: str | None = None
@@ -217,6 +222,8 @@ class Tracker:
         self._last_sample_monotonic = time.monotonic()
         self._last_sample = last
         self._publish(last)
+        if self.state is not None:
+            self.history.add(kept, self.state)
         self.coverage.refresh()
 
     def _publish(self, last: Sample) -> None:

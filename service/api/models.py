@@ -235,3 +235,37 @@ class RelativeModel(_Closed):
         description="absolute (both marg), drifts (an imu-mode device: the relative heading drifts), "
         "all drifts (a gyro-mode device)")
     caveat: str | None = Field(description="what drifts and why, or null (both devices marg)")
+
+
+class HistoryBatchModel(_Closed):
+    """GET /history: the recent past, min, max and last value per time bucket (service.history)."""
+
+    device: str = Field(description="the device's name")
+    window_s: float = Field(description="s, the window: 10, 60 or 300")
+    bucket_s: float = Field(description="s, the width of a bucket (0.02, 0.1, 0.5 for the windows)")
+    frame: Literal["ENU", "NED", "NWU"] = Field(description="the earth frame of the Euler angles")
+    first: int = Field(description="index of the first bucket sent: it starts at first * bucket_s s, source clock")
+    reset: bool = Field(description="true: the whole window (drop what you hold); false: the buckets from "
+                        "first on, new or grown since the last batch of the feed")
+    t_last: float | None = Field(description="s, source clock, of the latest sample folded in (null: none yet)")
+    series: dict[str, list[list[float | None]]] = Field(
+        description="per series [min, max, last], each a list over the buckets first, first + 1, ...; null: an "
+        "empty bucket. Units: deg (roll, pitch, yaw, yaw_unwrapped, error_*), rad/s (gyr_*, bias_*), m/s^2 "
+        "(acc_*), uT (mag_*), 0 or 1 (rest, mag_disturbed, acc_rejected)")
+
+
+class ReplayModel(_Closed):
+    """GET /replay and the replay controls: where playback of a replay: source is, and how it goes."""
+
+    file: str = Field(description="the log replayed")
+    position: int = Field(description="rows delivered in this pass (the next row's index)")
+    total: int = Field(description="rows to deliver in a pass")
+    position_s: float = Field(description="s from the log's first sample to the last delivered")
+    duration_s: float = Field(description="s, from the log's first sample to its last")
+    speed: float | Literal["max"] = Field(description="playback rate (2: twice as fast), or max: unpaced")
+    loop: bool = Field(description="playback rewinds at the end")
+    paused: bool = Field(description="playback is held (resume goes on)")
+    loops: int = Field(description="passes completed")
+    ended: bool = Field(description="playback reached the end without loop: seek no longer restarts it")
+    has_reference: bool = Field(description="the log carries a reference orientation: the history's error_* series")
+    samples: int = Field(description="samples delivered, all passes")
