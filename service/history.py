@@ -78,11 +78,11 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "bias": _SHARED[0:6], "flags": _SHARED[6:9], "error": _SHARED[9:12],
 }
 SERIES = (*_EULER, *SENSOR_CHANNELS, *_SHARED)
-#: Decimals each series is rounded to in a batch (deg: 0.001; rad/s: 1e-6; m/s^2: 1e-4; uT: 0.001).
-_DECIMALS = {**{name: 3 for name in _EULER}, **{name: 6 for name in SENSOR_CHANNELS[0:4]},
-             **{name: 4 for name in SENSOR_CHANNELS[4:8]}, **{name: 3 for name in SENSOR_CHANNELS[8:12]},
+#: Decimals each series is rounded to in a batch (deg: 0.01; rad/s: 1e-4, bias 1e-7; m/s^2: 0.001; uT: 0.01).
+_DECIMALS = {**{name: 2 for name in _EULER}, **{name: 4 for name in SENSOR_CHANNELS[0:4]},
+             **{name: 3 for name in SENSOR_CHANNELS[4:8]}, **{name: 2 for name in SENSOR_CHANNELS[8:12]},
              **{name: 7 for name in _SHARED[0:6]}, **{name: 0 for name in _SHARED[6:9]},
-             **{name: 3 for name in _SHARED[9:12]}}
+             **{name: 2 for name in _SHARED[9:12]}}
 _DEG = 180.0 / math.pi
 _NAN3 = (math.nan, math.nan, math.nan)
 
