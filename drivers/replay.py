@@ -192,7 +192,7 @@ class ReplaySource(Source):
         try:
             k = 0
             offset = self._jump(0)
-            changes = self._changes
+            changes = self._changes - 1  # controls set before run() count: look at them first
             anchor_wall, anchor_t = self._clock(), self._t[0]  # pacing: stream time anchor_t at anchor_wall
             while not stop.is_set():
                 if self._changes != changes:  # a control: seek, pause, speed; pacing starts again from now

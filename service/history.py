@@ -125,7 +125,6 @@ class Level:
             values, buckets = values[starts[0]:], buckets[starts[0]:]
             starts = starts - starts[0]
         which = buckets[starts]
-        ends = np.concatenate((starts[1:], [len(buckets)])) - 1
         slots = which % BUCKETS
         fresh = slots[self.index[slots] != which]
         self.low[fresh] = np.inf
@@ -133,9 +132,11 @@ class Level:
         self.last[fresh] = np.nan
         self.low[slots] = np.fmin(self.low[slots], np.fmin.reduceat(values, starts, axis=0))
         self.high[slots] = np.fmax(self.high[slots], np.fmax.reduceat(values, starts, axis=0))
-        # The latest finite value of each channel in each bucket: the last row's, else what the bucket had.
-        latest = values[ends]
-        self.last[slots] = np.where(np.isnan(latest), self.last[slots], latest)
+        # The latest finite value of each channel in each bucket: of these rows, else what the bucket had.
+        rows = np.where(np.isnan(values), -1, np.arange(len(values))[:, None])
+        latest_row = np.maximum.reduceat(rows, starts, axis=0)
+        latest = np.take_along_axis(values, np.maximum(latest_row, 0), axis=0)
+        self.last[slots] = np.where(latest_row < 0, self.last[slots], latest)
         self.index[slots] = which
         self.newest = int(which[-1])
 

@@ -130,3 +130,12 @@ class FailingFilter(FusionFilter):
         if any(sample.t == 0.02 for sample in samples):
             raise ZeroDivisionError("boom")
         super().step_chunk(samples, dt)
+
+
+def simulated_log(path, duration_s: float = 20.0, rate_hz: float = 200.0, profile: str = "random", seed: int = 0):
+    """Write an imutrack log of the simulated IMU with its ground truth (ref_q* columns) with the installed
+    ``imutrack simulate``; its path."""
+    status, _, err = run_imutrack("simulate", "--profile", profile, "--rate", rate_hz, "--duration", duration_s,
+                                  "--seed", seed, "--output", path)
+    assert status == 0, err
+    return path
