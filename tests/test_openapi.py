@@ -46,7 +46,8 @@ def test_every_operation_documents_its_request_body_and_responses():
         status, document = get_json(url + "/openapi.json")
     assert status == 200
     paths = document["paths"]
-    per_device = {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare"}
+    per_device = {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare", "/history", "/history/stream",
+                  "/replay", *(f"/replay/{control}" for control in ("pause", "resume", "speed", "seek", "loop"))}
     assert set(paths) == {*per_device, *(f"/devices/{{name}}{path}" for path in per_device), "/devices", "/relative",
                           "/relative/stream", "/push/sensorlogger", "/devices/default/push/sensorlogger"}
     for path, operations in paths.items():
@@ -88,9 +89,10 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation():
         wait_for_json(url + "/orientation", what="an estimate")
         schema = schemathesis.openapi.from_url(url + "/openapi.json")
         operations = [result.ok() for result in schema.get_all_operations()]
-        # GET /orientation, /stream, /health, /calibration; POST /reset, /tare; DELETE /tare: each also under
-        # /devices/{name}; GET /devices, /relative, /relative/stream; the push, also under /devices/default.
-        assert len(operations) == 19
+        # GET /orientation, /stream, /health, /calibration, /history, /history/stream, /replay; POST /reset,
+        # /tare, the five /replay controls; DELETE /tare: each also under /devices/{name}; GET /devices,
+        # /relative, /relative/stream; the push, also under /devices/default.
+        assert len(operations) == 35
         pushed: list[int] = []
         for operation in operations:
             _fuzz(url, operation, pushed)

@@ -39,14 +39,20 @@ FLAGS = [
 ]
 
 
+#: Flags that leave Chromium no network but loopback: every other host resolves to nothing, and every
+#: request that is not to loopback goes to a proxy that is not there (loopback bypasses proxies).
+NO_NETWORK = ("--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1", "--proxy-server=http://127.0.0.1:9")
+
+
 class Browser:
     """One headless Chromium showing ``url``."""
 
-    def __init__(self, url: str, timeout: float = 30.0) -> None:
+    def __init__(self, url: str, timeout: float = 30.0, flags: tuple[str, ...] = ()) -> None:
+        """``flags``: Chromium flags besides FLAGS (e.g. NO_NETWORK)."""
         # Chromium's helper processes may still be writing to the profile as it goes.
         self._profile = tempfile.TemporaryDirectory(ignore_cleanup_errors=True)
         self._process = subprocess.Popen(
-            [CHROMIUM, *FLAGS, f"--user-data-dir={self._profile.name}", url],
+            [CHROMIUM, *FLAGS, *flags, f"--user-data-dir={self._profile.name}", url],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -85,6 +91,17 @@ class Browser:
         if "exceptionDetails" in result:
             raise RuntimeError(f"{expression}: {result['exceptionDetails']}")
         return result["result"].get("value")
+
+    def viewport(self, width: int, height: int, mobile: bool = False) -> None:
+        """Show the page as a screen of width x height CSS pixels (mobile: a phone's, with touch)."""
+        self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
+                  mobile=mobile)
+
+    def press_enter(self) -> None:
+        """A real Enter key press on the element that has the focus (as a keyboard user activates it)."""
+        for kind in ("keyDown", "keyUp"):
+            self.call("Input.dispatchKeyEvent", type=kind, key="Enter", code="Enter", windowsVirtualKeyCode=13,
+                      **({"text": "\r"} if kind == "keyDown" else {}))
 
     def screenshot(self) -> bytes:
         """PNG of the page as rendered now."""
