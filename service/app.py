@@ -109,7 +109,8 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
                 (history.router, "", _GUARDED), (replay.router, "", changing)]
     for module in _PER_DEVICE:
         included.append((module.router, "/devices/{name}", {**_UNKNOWN_DEVICE,
-                                                             **(changing if module in (control, replay) else _GUARDED)}))
+                                                             **(changing if module in (control, replay)
+                                                                else _GUARDED)}))
     push_paths: set[str] = set()
     for tracker in devices:
         source = tracker.source

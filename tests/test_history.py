@@ -19,7 +19,7 @@ from imutrack.service.history import BUCKETS, GROUPS, WINDOWS, History, HistoryF
 from imutrack.service.tracker import Tracker
 from imutrack.simulator.source import SimSource
 from support import simulated_log
-from support.serving import get_json, running_server, wait_for, wait_for_json
+from support.serving import get_json, running_server, wait_for_json
 
 AXES = ("x", "y", "z")
 

@@ -46,8 +46,9 @@ def test_every_operation_documents_its_request_body_and_responses():
         status, document = get_json(url + "/openapi.json")
     assert status == 200
     paths = document["paths"]
-    per_device = {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare", "/history", "/history/stream",
-                  "/replay", *(f"/replay/{control}" for control in ("pause", "resume", "speed", "seek", "loop"))}
+    per_device = {"/orientation", "/stream", "/health", "/calibration", "/reset", "/tare", "/history",
+                  "/history/stream", "/replay",
+                  *(f"/replay/{control}" for control in ("pause", "resume", "speed", "seek", "loop"))}
     assert set(paths) == {*per_device, *(f"/devices/{{name}}{path}" for path in per_device), "/devices", "/relative",
                           "/relative/stream", "/push/sensorlogger", "/devices/default/push/sensorlogger"}
     for path, operations in paths.items():

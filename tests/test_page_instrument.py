@@ -5,7 +5,6 @@ beyond loopback, phone and desktop widths (screenshots under the test's tmp fold
 import math
 import time
 
-import numpy as np
 import pytest
 
 from imutrack.drivers import open_source
@@ -73,8 +72,9 @@ def test_plots_receive_the_buckets_and_their_last_point_is_the_served_orientatio
         for frame in ("ENU", "NED", "NWU"):
             choose(browser, "frame", frame)
             _, doc = get_json(f"{url}/orientation?frame={frame}")
-            wait_for(lambda: browser.evaluate("(() => { const s = window.imutrack.plots.store;"
-                                              f" return s !== null && s.t_last === {doc['t']!r}; }})()"),
+            arrived = ("(() => { const s = window.imutrack.plots.store;"
+                       f" return s !== null && s.t_last === {doc['t']!r}; }})()")
+            wait_for(lambda: browser.evaluate(arrived),  # noqa: B023 (called here, in this iteration)
                      what=f"the plots' buckets in {frame}")
             for angle in ("roll", "pitch"):
                 assert last_point(browser, angle) == pytest.approx(doc["euler_deg"][angle], abs=0.006)

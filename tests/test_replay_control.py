@@ -131,9 +131,8 @@ def test_replay_endpoints_steer_playback(log):
         assert health["time_faults"]["backward"] == 0 and health["time_faults"]["jump"] == 0
         _, body = post_json(url + "/replay/speed?speed=2")
         assert body["speed"] == 2.0
-        for bad, field in (("/replay/speed?speed=0", "speed"), ("/replay/speed?speed=fast", "speed"),
-                           ("/replay/seek?t_s=61", "seek"), ("/replay/seek?t_s=-1", "seek"),
-                           ("/replay/loop?loop=maybe", "loop")):
+        for bad in ("/replay/speed?speed=0", "/replay/speed?speed=fast", "/replay/seek?t_s=61",
+                    "/replay/seek?t_s=-1", "/replay/loop?loop=maybe"):
             status, body = post_json(url + bad)
             assert status == 422 and body["error"] == "invalid_request", bad
 
