@@ -3,9 +3,11 @@
 The live page plots the last 10 s, 60 s or 5 min of a device at up to 1 kHz without being sent
 every sample: each window has a LEVEL of fixed-width time buckets (``WINDOWS``), and every
 sample, as its chunk reaches the tracker, is folded into the bucket of its time at every level
-(vectorised: one ``reduceat`` per level and group per chunk, ``History.add``, in the estimator's
-thread). A request only slices the buckets it is sent (``History.batch``): nothing per request
-is proportional to the samples.
+(``History.add``, in the estimator's thread, queues the chunk's rows; they are folded in,
+vectorised, when a batch is asked for or FOLD_S after the first: one ``reduceat`` per level
+and group for all of them). A request only
+slices the buckets it is sent (``History.batch``): nothing per request is proportional to the
+samples.
 
 Bucket ``i`` of a level of width ``w`` (s) holds the rows with ``i * w <= t < (i + 1) * w`` (t:
 s, the source's clock); it reports, per channel, the smallest and largest value and the value
@@ -51,7 +53,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from imutrack.orientation import quaternion as quat
-from imutrack.orientation.frames import EARTH_FRAMES, euler, from_enu
+from imutrack.orientation.frames import EARTH_FRAMES, FROM_ENU
 from imutrack.orientation.metrics import error_angles
 from imutrack.orientation.sample import Sample
 
@@ -63,6 +65,9 @@ __all__ = ["BUCKETS", "GROUPS", "SERIES", "WINDOWS", "History", "HistoryFeed", "
 WINDOWS: dict[float, float] = {10.0: 0.02, 60.0: 0.1, 300.0: 0.5}
 #: Buckets each level keeps: its window and a margin.
 BUCKETS = 640
+#: s of rows pending at most before they are folded in (a batch folds them at once), and their most.
+FOLD_S = 0.25
+MAX_PENDING = 4096
 
 SENSOR_CHANNELS = tuple(f"{sensor}_{axis}" for sensor in ("gyr", "acc", "mag") for axis in ("x", "y", "z", "norm"))
 _EULER = ("roll", "pitch", "yaw", "yaw_unwrapped")
@@ -85,6 +90,8 @@ _DECIMALS = {**{name: 2 for name in _EULER}, **{name: 4 for name in SENSOR_CHANN
              **{name: 2 for name in _SHARED[9:12]}}
 _DEG = 180.0 / math.pi
 _NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+_ESTIMATE_ROW = 19  # t, q (4), bias (3), sigma (3), rest, mag_disturbed, acc_rejected, reference q (4), gyro mode
 
 
 def series_of(names: Sequence[str]) -> tuple[str, ...]:
@@ -176,6 +183,11 @@ class _Group:
 class History:
     """The bucketed recent past of one device (see the module docstring); ``add`` in the estimator's thread.
 
+    ``add`` only appends a chunk's numbers to a pending list (a few us); they are folded into the
+    levels (numpy, vectorised over the rows: a fold costs about the same for 1 row or 1000) when a
+    batch is asked for, or once they span FOLD_S: each row is folded once, and a device nobody
+    watches folds FOLD_S apart whatever its rate.
+
     ``reference(t)``: the reference orientation (w, x, y, z) of the replayed sample at time t (s),
     or None (drivers.replay.ReplaySource.reference_at); None: the source has none.
     """
@@ -190,63 +202,81 @@ class History:
         #: Bumped when the history starts anew (a clock that stepped back).
         self.epoch = 0
         self.t_last: float | None = None
+        self._sensor_rows: list[float] = []  # pending: t, gyr, acc, mag per sample
+        self._estimate_rows: list[float] = []  # pending: t, q, bias, sigma, flags, reference q, gyro mode
+        self._pending_t: float | None = None  # s, the first pending row's time
         self._yaw: dict[str, tuple[float, float]] = {}  # frame -> (last yaw, its unwrapped value), deg
-        self._align: tuple[float, float, float, float] | None = None  # gyro mode: estimate -> reference
+        self._align: np.ndarray | None = None  # gyro mode: estimate's start frame -> reference frame
         self._lock = threading.Lock()  # between add (estimator thread) and batch (event loop)
 
     def add(self, samples: Sequence[Sample], state: OrientationState) -> None:
-        """Fold a chunk's ``samples`` (oldest first, the ones the estimator stepped) and the state it
-        published into every level."""
-        flat: list[float] = []
-        extend = flat.extend
-        for sample in samples:
-            extend((sample.t, *sample.gyr, *(sample.acc or _NAN3), *(sample.mag or _NAN3)))
-        rows = np.array(flat, dtype=np.float64).reshape(len(samples), 10)
-        t = rows[:, 0]
-        sensors = np.empty((len(samples), 12))
+        """Take a chunk's ``samples`` (oldest first, the ones the estimator stepped) and the state it published."""
+        if not samples:
+            return
+        reference = None if self.reference is None else self.reference(state.t)
+        diagnostics = state.diagnostics
+        with self._lock:
+            if self.t_last is not None and samples[0].t < self.t_last:  # the clock stepped back: start anew
+                self._fold()
+                self.sensors.clear()
+                self.estimate.clear()
+                self._yaw.clear()
+                self.epoch += 1
+            extend = self._sensor_rows.extend
+            for sample in samples:
+                extend((sample.t, *sample.gyr, *(sample.acc or _NAN3), *(sample.mag or _NAN3)))
+            self._estimate_rows.extend((state.t, *state.q, *diagnostics["bias"], *diagnostics["bias_sigma"],
+                                        float(diagnostics["rest"]), float(diagnostics["mag_disturbed"]),
+                                        float(diagnostics["acc_rejected"]), *(reference or _NAN4),
+                                        float(state.mode == "gyro")))
+            if self._pending_t is None:
+                self._pending_t = samples[0].t
+            elif samples[-1].t - self._pending_t >= FOLD_S or len(self._sensor_rows) >= 10 * MAX_PENDING:
+                self._fold()
+            self.t_last = float(samples[-1].t)
+            self.generation += 1
+
+    def _fold(self) -> None:
+        """Fold the pending rows into every level (holding the lock)."""
+        if not self._sensor_rows:
+            return
+        rows = np.array(self._sensor_rows).reshape(-1, 10)
+        states = np.array(self._estimate_rows).reshape(-1, _ESTIMATE_ROW)
+        self._sensor_rows, self._estimate_rows, self._pending_t = [], [], None
+        sensors = np.empty((len(rows), 12))
         for k in range(3):
             block = rows[:, 1 + 3 * k:4 + 3 * k]
             sensors[:, 4 * k:4 * k + 3] = block
             sensors[:, 4 * k + 3] = np.sqrt(np.einsum("ij,ij->i", block, block))
-        estimate = self._estimate_row(state)
-        with self._lock:
-            if self.t_last is not None and t[0] < self.t_last:  # the clock stepped back: start anew
-                self.sensors.clear()
-                self.estimate.clear()
-                self.epoch += 1
-            self.sensors.add(t, sensors)
-            self.estimate.add(np.array([state.t]), estimate)
-            self.t_last = float(t[-1])
-            self.generation += 1
+        self.sensors.add(rows[:, 0], sensors)
+        self.estimate.add(states[:, 0], self._estimate_channels(states))
 
-    def _estimate_row(self, state: OrientationState) -> np.ndarray:
-        row: list[float] = []
-        for frame in EARTH_FRAMES:
-            yaw, pitch, roll = (angle * _DEG for angle in euler(from_enu(state.q, frame), "ZYX"))
-            previous = self._yaw.get(frame)
-            unwrapped = yaw if previous is None else previous[1] + (yaw - previous[0] + 180.0) % 360.0 - 180.0
-            self._yaw[frame] = (yaw, unwrapped)
-            row += (roll, pitch, yaw, unwrapped)
-        diagnostics = state.diagnostics
-        row += (*diagnostics["bias"], *diagnostics["bias_sigma"], float(diagnostics["rest"]),
-                float(diagnostics["mag_disturbed"]), float(diagnostics["acc_rejected"]))
-        row += self._error(state)
-        return np.array([row])
-
-    def _error(self, state: OrientationState) -> tuple[float, float, float]:
-        """deg: total, heading and inclination error against the reference at the state's time, or NaN."""
-        reference = None if self.reference is None else self.reference(state.t)
-        if reference is None:
-            return _NAN3
-        q = np.asarray(state.q)
-        r = np.asarray(reference)
-        if state.mode == "gyro":  # as estimate --compare: the start frame aligned to the first reference
-            if self._align is None:
-                self._align = tuple(quat.multiply(r, quat.conjugate(q)))
-            q = quat.multiply(np.asarray(self._align), q)
-        errors = error_angles(q[None], r[None])
-        return (float(errors.total[0]) * _DEG, float(errors.heading[0]) * _DEG,
-                float(errors.inclination[0]) * _DEG)
+    def _estimate_channels(self, states: np.ndarray) -> np.ndarray:
+        """The estimate group's channels (ESTIMATE_CHANNELS) of pending states (n, _ESTIMATE_ROW)."""
+        q = states[:, 1:5]
+        out = np.empty((len(states), len(ESTIMATE_CHANNELS)))
+        for k, frame in enumerate(EARTH_FRAMES):
+            yaw, pitch, roll = np.degrees(quat.to_euler_zyx(quat.multiply(FROM_ENU[frame], q))).T
+            last_yaw, last_unwrapped = self._yaw.get(frame, (yaw[0], yaw[0]))
+            steps = (np.diff(yaw, prepend=last_yaw) + 180.0) % 360.0 - 180.0
+            unwrapped = last_unwrapped + np.cumsum(steps)
+            self._yaw[frame] = (float(yaw[-1]), float(unwrapped[-1]))
+            out[:, 4 * k:4 * k + 4] = np.stack((roll, pitch, yaw, unwrapped), axis=1)
+        out[:, 12:21] = states[:, 5:14]  # bias, sigma, flags
+        reference = states[:, 14:18]
+        compared = np.isfinite(reference).all(axis=1)
+        out[:, 21:24] = np.nan
+        if compared.any():
+            estimate = q
+            gyro = states[:, 18] > 0.0
+            if gyro.any():  # as estimate --compare: the start frame aligned to the first reference
+                if self._align is None:
+                    first = int(np.argmax(compared & gyro))
+                    self._align = quat.multiply(reference[first], quat.conjugate(q[first]))
+                estimate = np.where(gyro[:, None], quat.multiply(self._align, q), q)
+            errors = error_angles(estimate[compared], reference[compared])
+            out[compared, 21:24] = np.degrees(np.stack((errors.total, errors.heading, errors.inclination), axis=1))
+        return out
 
     def batch(self, window_s: float, series: Sequence[str], frame: str = "ENU", since: int | None = None,
               reset: bool = False) -> tuple[bytes, int]:
@@ -255,6 +285,7 @@ class History:
         width = WINDOWS[window_s]
         span = round(window_s / width)
         with self._lock:
+            self._fold()
             sensors, estimate = self.sensors.levels[window_s], self.estimate.levels[window_s]
             newest = max(sensors.newest, estimate.newest)
             first = newest - span + 1 if since is None else max(since, newest - span + 1)
