@@ -7,10 +7,10 @@ One ``imutrack serve`` (the installed command) runs ``--devices`` simulated IMUs
 
 * without the page: the server's CPU (all its threads: ingest, estimators, history) over
   ``--duration`` s;
-* with the page open in headless Chromium (``--pages`` tabs, tab k following device k, via
-  ``/?device=dK``): the server's CPU over the same time, Chromium's CPU (every process of it), the
-  page's animation frames a second (how smooth it is), the history batches and bytes it receives
-  a second, and the orientation documents it receives a second.
+* with the page open in headless Chromium (``--pages`` pages, each a Chromium of its own, page k
+  following device k, via ``/?device=dK``): the server's CPU over the same time, Chromium's CPU
+  (every process of every one), the first page's animation frames a second (how smooth it is),
+  the history batches and bytes it receives a second, and the documents it shows a second.
 
 The order alternates between rounds (page first, then last), and the summary gives medians and
 the ratio with/without. Fairness on two cores: the server is pinned to core 0 and Chromium to
@@ -121,38 +121,40 @@ def without_page(server: subprocess.Popen, url: str, args) -> dict:
 
 
 def with_page(server: subprocess.Popen, url: str, args) -> dict:
-    browser = Browser(f"{url}/?device=d0")
+    """The phase with ``args.pages`` pages open, each a Chromium of its own (a background tab would not
+    draw), page k following device k; the figures of the first page, Chromium's CPU summed over all."""
+    browsers = []
     try:
-        if TASKSET:  # Chromium and every helper it starts, on the browser's core
-            subprocess.run([TASKSET, "-a", "-p", "-c", BROWSER_CORE, str(browser._process.pid)],
-                           capture_output=True, check=False)
-        for k in range(1, args.pages):
-            browser.call("Target.createTarget", url=f"{url}/?device=d{k % args.devices}")
-        deadline = time.monotonic() + 30
-        while not browser.evaluate("window.imutrack !== undefined && window.imutrack.plots.batches > 3"):
-            if time.monotonic() > deadline:
-                raise SystemExit("the page received no plot data")
-            time.sleep(0.1)
-        time.sleep(2.0)  # warm: every tab's sockets open, the plots full
-        if TASKSET:
-            for pid in group_of(browser._process.pid):
+        for k in range(args.pages):
+            browser = Browser(f"{url}/?device=d{k % args.devices}")
+            browsers.append(browser)
+            deadline = time.monotonic() + 30
+            while not browser.evaluate("window.imutrack !== undefined && window.imutrack.plots.batches > 3"):
+                if time.monotonic() > deadline:
+                    raise SystemExit("the page received no plot data")
+                time.sleep(0.1)
+        time.sleep(2.0)  # warm: every socket open, the plots full
+        pids = [pid for browser in browsers for pid in group_of(browser._process.pid)]
+        if TASKSET:  # Chromium and every helper it started, on the browser's core
+            for pid in pids:
                 subprocess.run([TASKSET, "-p", "-c", BROWSER_CORE, str(pid)], capture_output=True, check=False)
-        browser.evaluate(_COUNT_FRAMES)
-        pids = group_of(browser._process.pid)
-        counts = browser.evaluate(_PAGE_COUNTS)
+        first = browsers[0]
+        first.evaluate(_COUNT_FRAMES)
+        counts = first.evaluate(_PAGE_COUNTS)
         server_before, browser_before, samples = cpu_seconds([server.pid]), cpu_seconds(pids), health(url, args.devices)
         started = time.monotonic()
         time.sleep(args.duration)
         wall = time.monotonic() - started
         server_cpu, browser_cpu = cpu_seconds([server.pid]) - server_before, cpu_seconds(pids) - browser_before
-        after, later = health(url, args.devices), browser.evaluate(_PAGE_COUNTS)
+        after, later = health(url, args.devices), first.evaluate(_PAGE_COUNTS)
         return {"server_cpu": server_cpu / wall, "browser_cpu": browser_cpu / wall,
                 "samples_s": (after["integrated"] - samples["integrated"]) / wall,
                 "dropped": after["dropped"] - samples["dropped"],
                 "page_fps": (later[0] - counts[0]) / wall, "batches_s": (later[1] - counts[1]) / wall,
                 "plot_kb_s": (later[2] - counts[2]) / wall / 1000, "documents_s": (later[3] - counts[3]) / wall}
     finally:
-        browser.close()
+        for browser in browsers:
+            browser.close()
 
 
 def history_chunk_us(chunks: int = 20000) -> float:
@@ -187,7 +189,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="s measured per phase")
     parser.add_argument("--devices", type=int, default=4)
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz per device")
-    parser.add_argument("--pages", type=int, default=1, help="tabs open, tab k following device k")
+    parser.add_argument("--pages", type=int, default=1, help="pages open, page k following device k")
     args = parser.parse_args()
     if CHROMIUM is None:
         raise SystemExit("chromium is not installed")
@@ -211,7 +213,7 @@ def main() -> None:
     median = {phase: {k: statistics.median(row[k] for row in phase_rows) for k in phase_rows[0]}
               for phase, phase_rows in rows.items()}
     bare, page = median["without"], median["with"]
-    print(f"\nmedians of {args.rounds} rounds, {args.devices} devices at {args.rate:g} Hz, {args.pages} tab(s), "
+    print(f"\nmedians of {args.rounds} rounds, {args.devices} devices at {args.rate:g} Hz, {args.pages} page(s), "
           f"{args.duration:g} s each:")
     print(f"  server CPU without the page {100 * bare['server_cpu']:.1f}% of a core, with it "
           f"{100 * page['server_cpu']:.1f}% (ratio {page['server_cpu'] / bare['server_cpu']:.3f}); "
@@ -219,7 +221,7 @@ def main() -> None:
           f"{page['dropped']:.0f}")
     print(f"  browser CPU {100 * page['browser_cpu']:.1f}% of a core; {page['page_fps']:.1f} animation frames/s; "
           f"{page['batches_s']:.1f} plot batches/s, {page['plot_kb_s']:.1f} kB/s of plot data; "
-          f"{page['documents_s']:.0f} orientation documents/s")
+          f"{page['documents_s']:.0f} orientation documents shown/s")
 
 
 if __name__ == "__main__":

@@ -201,3 +201,41 @@ def test_the_page_works_with_no_network_but_loopback_at_desktop_and_phone_widths
             (tmp_path / f"page-{name}.png").write_bytes(browser.screenshot())
         print(f"screenshots: {tmp_path}/page-desktop.png, page-phone.png; page {page_bytes} bytes")
         assert (tmp_path / "page-desktop.png").stat().st_size > 10_000
+
+
+def test_without_websockets_the_page_falls_back_to_server_sent_events(log):
+    """A browser (or a proxy) without WebSockets: every feed of the page comes over SSE instead."""
+    no_websockets = ("window.WebSocket = class { constructor() { setTimeout(() => this.onerror && this.onerror(),"
+                     " 0); } close() {} };")
+    tracker = replay(log, loop="true")
+    with running_server(create_app(tracker)) as url, Browser("about:blank") as browser:
+        browser.call("Page.enable")
+        browser.call("Page.addScriptToEvaluateOnNewDocument", source=no_websockets)
+        browser.call("Page.navigate", url=url + "/")
+        loaded(browser)
+        wait_for(lambda: browser.evaluate("window.imutrack.plots.batches > 3 && window.imutrack.frames > 10"),
+                 what="plots and documents over SSE")
+        assert browser.evaluate("[window.imutrack.plots.feed.transport, window.imutrack.docFeed.transport]") == [
+            "sse", "sse"]
+        assert last_point(browser, "gyr_norm") is not None
+
+
+def test_freeze_holds_the_view_and_a_token_service_works_from_its_page():
+    from imutrack.service.settings import Settings
+
+    tracker = Tracker(SimSource("random", rate_hz=200.0), FusionFilter(), name="imu")
+    with running_server(create_app(tracker, Settings(token="page-token"))) as url, \
+            Browser(url + "/?token=page-token") as browser:
+        loaded(browser)
+        wait_for(lambda: browser.evaluate("window.imutrack.frames > 5 && window.imutrack.plots.batches > 2"),
+                 what="documents and plots with the token")
+        browser.evaluate("document.getElementById('freeze').click()")
+        assert browser.evaluate("document.getElementById('freeze').getAttribute('aria-pressed')") == "true"
+        held = browser.evaluate("[window.imutrack.frames, document.getElementById('qw').textContent]")
+        time.sleep(0.5)
+        assert browser.evaluate("[window.imutrack.frames, document.getElementById('qw').textContent]") == held
+        browser.evaluate("document.getElementById('freeze').click()")
+        wait_for(lambda: browser.evaluate("window.imutrack.frames") > held[0], what="the view going on")
+        browser.evaluate("document.getElementById('reset').click()")
+        wait_for(lambda: browser.evaluate("document.getElementById('result').textContent").startswith("reset: done"),
+                 what="a reset authorised by the token")
