@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from websockets.exceptions import InvalidStatus
 from websockets.sync.client import connect
 
 from imutrack.drivers import open_source
@@ -232,6 +233,11 @@ def test_a_sim_source_has_no_error_series_and_feeds_stream_over_sse_and_websocke
             while len(batches) < 4:
                 batches.append(json.loads(ws.recv(timeout=10)))
         assert batches[0]["reset"] is True and not any(b["reset"] for b in batches[1:])
+        for bad, status in (("/devices/nope/history/ws", 404), ("/history/ws?window_s=7", 422),
+                            ("/history/ws?series=colour", 422)):
+            with pytest.raises(InvalidStatus) as refused:
+                connect(url.replace("http", "ws") + bad).close()
+            assert refused.value.response.status_code == status, bad
         assert all(b["first"] >= batches[0]["first"] for b in batches)
         assert [b["t_last"] for b in batches] == sorted(b["t_last"] for b in batches)
         import urllib.request
