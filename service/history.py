@@ -221,6 +221,7 @@ class History:
                 self.sensors.clear()
                 self.estimate.clear()
                 self._yaw.clear()
+                self._align = None
                 self.epoch += 1
             extend = self._sensor_rows.extend
             for sample in samples:

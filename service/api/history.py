@@ -32,7 +32,9 @@ sockets = APIRouter()
 WINDOW_QUERY = Query(10.0, description="s, the window: " + ", ".join(f"{w:g}" for w in WINDOWS))
 SERIES_QUERY = Query("euler", description="comma-separated groups (" + ", ".join(
     f"{name}: {' '.join(members)}" for name, members in GROUPS.items()) + ") or single series")
-HZ_QUERY = Query(10.0, ge=0.5, le=60.0, description="batches a second at most, Hz")
+#: Hz, the batches a feed sends a second at most, unless asked otherwise.
+DEFAULT_HZ = 10.0
+HZ_QUERY = Query(DEFAULT_HZ, ge=0.5, le=60.0, description="batches a second at most, Hz")
 _RESPONSES = {200: {"model": HistoryBatchModel, "description": "the window's buckets"},
               **error_responses({422: "window_s, series or frame is not valid (error invalid_request)"})}
 
@@ -53,7 +55,7 @@ def _feed(tracker: Tracker, window_s: float, series: str, frame: str, hz: float)
 async def history(tracker: TrackerDep, window_s: float = WINDOW_QUERY, series: str = SERIES_QUERY,
                   frame: EarthFrame = FRAME_QUERY) -> Response:
     """The window's buckets of the series asked for: per series [min, max, last] over the buckets."""
-    feed = _feed(tracker, window_s, series, frame, HZ_QUERY.default)
+    feed = _feed(tracker, window_s, series, frame, DEFAULT_HZ)
     document, _ = tracker.history.batch(feed.window_s, feed.series, frame)
     return Response(document, media_type="application/json")
 
