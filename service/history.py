@@ -299,16 +299,14 @@ class History:
                 columns = [group.channels.index(name) for name in stored]
                 for name, low, high, last in zip(names, *(a.T for a in level.rows(first, newest, columns))):
                     decimals = _DECIMALS[name]
-                    out[name] = [_json_list(low, decimals), _json_list(high, decimals), _json_list(last, decimals)]
+                    out[name] = [np.round(low, decimals).tolist(), np.round(high, decimals).tolist(),
+                                 np.round(last, decimals).tolist()]
             t_last = self.t_last
         document = {"device": self.device, "window_s": window_s, "bucket_s": width, "frame": frame,
                     "first": first, "reset": reset or since is None, "t_last": t_last, "series": out}
-        return json.dumps(document, allow_nan=False, separators=(",", ":")).encode(), newest
-
-
-def _json_list(values: np.ndarray, decimals: int) -> list:
-    rounded = np.round(values, decimals)
-    return [None if v != v else v for v in rounded.tolist()]
+        # An empty bucket is NaN, written null: the only NaN tokens of the text (no name has those letters).
+        text = json.dumps(document, separators=(",", ":")).replace("NaN", "null")
+        return text.encode(), newest
 
 
 class HistoryFeed:

@@ -52,9 +52,10 @@ def _feed(tracker: Tracker, window_s: float, series: str, frame: str, hz: float)
 
 
 @router.get("/history", response_class=Response, responses=_RESPONSES)
-async def history(tracker: TrackerDep, window_s: float = WINDOW_QUERY, series: str = SERIES_QUERY,
+def history(tracker: TrackerDep, window_s: float = WINDOW_QUERY, series: str = SERIES_QUERY,
                   frame: EarthFrame = FRAME_QUERY) -> Response:
-    """The window's buckets of the series asked for: per series [min, max, last] over the buckets."""
+    """The window's buckets of the series asked for: per series [min, max, last] over the buckets (a plain
+    function: FastAPI runs it in its thread pool, off the event loop, as a whole window takes ms)."""
     feed = _feed(tracker, window_s, series, frame, DEFAULT_HZ)
     document, _ = tracker.history.batch(feed.window_s, feed.series, frame)
     return Response(document, media_type="application/json")
