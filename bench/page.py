@@ -183,6 +183,43 @@ def history_chunk_us(chunks: int = 20000) -> float:
     return statistics.median(runs) * 1e6
 
 
+def batch_us(chunks: int = 3000) -> tuple[float, float, int]:
+    """us to build a feed's batch of the page's series (10 s window) after 0.1 s of a 1 kHz source (what a
+    page is sent 10 times a second), us to build the whole window (its first batch), and that one's bytes."""
+    from imutrack.orientation.fusion import FusionFilter
+    from imutrack.orientation.sample import Sample, Vec3
+    from imutrack.service.history import GROUPS, History, HistoryFeed
+    from imutrack.service.state import OrientationState
+
+    diagnostics = FusionFilter().diagnostics()
+    series = tuple(name for group in ("euler", "gyr", "acc", "mag", "bias", "flags", "error") for name in GROUPS[group])
+    history = History("bench")
+    feed = HistoryFeed(history, 10.0, series, hz=1e9)
+
+    def chunk(k: int) -> None:
+        samples = [Sample((4 * k + j) * 0.001, Vec3(0.1, 0.2, 0.3), Vec3(0.0, 0.0, 9.8), Vec3(20.0, 0.0, -40.0))
+                   for j in range(4)]
+        history.add(samples, OrientationState(samples[-1].t, (1.0, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), mode="marg",
+                                              frame="ENU", absolute="", device="bench", source="sim", samples=k,
+                                              rate_hz=1000.0, diagnostics=diagnostics))
+
+    for k in range(chunks):  # 12 s: a full window
+        chunk(k)
+    started = time.perf_counter()
+    whole, _ = history.batch(10.0, series)
+    whole_us = (time.perf_counter() - started) * 1e6
+    feed.next()
+    spent, k = [], chunks
+    for _ in range(50):
+        for _ in range(25):  # 0.1 s of chunks
+            chunk(k)
+            k += 1
+        started = time.perf_counter()
+        feed.next()
+        spent.append(time.perf_counter() - started)
+    return statistics.median(spent) * 1e6, whole_us, len(whole)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=3)
@@ -196,6 +233,9 @@ def main() -> None:
     chunk_us = history_chunk_us()
     print(f"history: {chunk_us:.1f} us per 4-sample chunk = {chunk_us * 250 * args.devices / 1e4:.2f}% of a core "
           f"for {args.devices} devices at 250 chunks/s")
+    delta_us, whole_us, whole_bytes = batch_us()
+    print(f"a page's batch: {delta_us:.0f} us each (10 a second: {delta_us * 10 / 1e4:.2f}% of a core); its first, "
+          f"the whole 10 s window: {whole_us / 1000:.1f} ms, {whole_bytes / 1000:.0f} kB")
     server, url = start_server(args.devices, args.rate)
     rows: dict[str, list[dict]] = {"without": [], "with": []}
     try:

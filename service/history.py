@@ -297,10 +297,10 @@ class History:
                     continue
                 stored = [name if name in group.channels else f"{name}@{frame}" for name in names]
                 columns = [group.channels.index(name) for name in stored]
-                for name, low, high, last in zip(names, *(a.T for a in level.rows(first, newest, columns))):
-                    decimals = _DECIMALS[name]
-                    out[name] = [np.round(low, decimals).tolist(), np.round(high, decimals).tolist(),
-                                 np.round(last, decimals).tolist()]
+                scale = 10.0 ** np.array([_DECIMALS[name] for name in names])  # each series to its decimals
+                low, high, last = (np.rint(a * scale) / scale for a in level.rows(first, newest, columns))
+                for name, *columns_of in zip(names, low.T.tolist(), high.T.tolist(), last.T.tolist()):
+                    out[name] = columns_of
             t_last = self.t_last
         document = {"device": self.device, "window_s": window_s, "bucket_s": width, "frame": frame,
                     "first": first, "reset": reset or since is None, "t_last": t_last, "series": out}
