@@ -88,8 +88,8 @@ def test_plots_receive_the_buckets_and_their_last_point_is_the_served_orientatio
                                  " s.bucket_s, n: s.series.roll[0].length, transport: window.imutrack.plots.feed"
                                  ".transport}; })()")
         assert store == {"span": 500, "bucket_s": 0.02, "n": 500, "transport": "websocket"}
-        # Drawn: the roll trace (#d33) on the orientation plot, the error plot shown (the log has a reference).
-        wait_for(lambda: pixels(browser, "plot-euler", (0xdd, 0x33, 0x33)) > 50, what="the roll trace drawn")
+        # Drawn: the pitch trace (#3a3) on the orientation plot, the error plot shown (the log has a reference).
+        wait_for(lambda: pixels(browser, "plot-euler", (0x33, 0xaa, 0x33)) > 50, what="the pitch trace drawn")
         assert browser.evaluate("document.getElementById('error-figure').hidden") is False
         # Another window: 60 s of 100 ms buckets.
         choose(browser, "window", "60")
