@@ -142,8 +142,10 @@ def test_replay_pause_stops_the_sample_count_and_seek_moves_it(log):
         wait_for_json(url + "/replay", lambda r: r["paused"], what="paused")
         wait_for(lambda: browser.evaluate("document.getElementById('status').textContent") == "paused",
                  what="the status says paused")
-        time.sleep(0.2)
-        count = get_json(url + "/health")[1]["samples"]["integrated"]
+        count = wait_for_json(url + "/health", lambda h: h["samples"]["integrated"] == h["source"]["samples"],
+                              what="the samples delivered stepped")["samples"]["integrated"]
+        wait_for(lambda: browser.evaluate("document.getElementById('samples').textContent") == str(count),
+                 what="the page showing that count")
         shown = browser.evaluate("document.getElementById('samples').textContent")
         time.sleep(1.2)
         assert get_json(url + "/health")[1]["samples"]["integrated"] == count

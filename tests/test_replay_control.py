@@ -112,8 +112,9 @@ def test_replay_endpoints_steer_playback(log):
         wait_for_json(url + "/health", lambda h: h["samples"]["integrated"] > 50, what="playback")
         status, paused = post_json(url + "/devices/rec/replay/pause")
         assert status == 200 and paused["paused"] is True and paused["duration_s"] == pytest.approx(60.0, abs=0.01)
-        time.sleep(0.1)
-        count = get_json(url + "/health")[1]["samples"]["integrated"]
+        # Everything delivered before the pause is stepped, and then nothing more comes.
+        count = wait_for_json(url + "/health", lambda h: h["samples"]["integrated"] == h["source"]["samples"],
+                              what="the samples delivered stepped")["samples"]["integrated"]
         time.sleep(0.5)
         assert get_json(url + "/health")[1]["samples"]["integrated"] == count  # paused: the count stands
         status, moved = post_json(url + "/replay/seek?t_s=42.5")
