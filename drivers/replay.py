@@ -1,8 +1,8 @@
 """ReplaySource: play a recorded log back as a live Source, paced by its timestamps.
 
 Sample k is delivered at wall time start + (t_k - t_0) / speed on ``clock`` (time.monotonic
-by default); ``speed="max"`` never sleeps. Sleeps are cut into slices of at most
-``max_sleep_s`` so that ``stop`` is honoured promptly.
+by default; start and t_0 taken anew at every control below); ``speed="max"`` never sleeps.
+Sleeps are cut into slices of at most ``max_sleep_s`` so that ``stop`` is honoured promptly.
 
 Timestamp faults in the file are found once, up front (vectorised, with
 ``orientation.timebase.classify_times``), and counted by kind in ``status()["time"]``: a
@@ -114,15 +114,15 @@ class ReplaySource(Source):
             period = 1.0 / rate if rate else 1.0
         self.period = period
         self.duration = float(t[-1] - t[0]) if len(t) else 0.0
+        # The reference orientation of each delivered row, and where it counts (reference_at).
+        self._reference: np.ndarray | None = None
         reference = self.recording.reference
         if reference is not None:
             valid = np.all(np.isfinite(reference), axis=1)
             if self.recording.reference_valid is not None:
                 valid &= self.recording.reference_valid
-            rows = [tuple(r) if ok else None for r, ok in zip(reference[self._rows].tolist(), valid[self._rows])]
-            self._reference: list | None = rows if any(r is not None for r in rows) else None
-        else:
-            self._reference = None
+            if valid[self._rows].any():
+                self._reference, self._reference_valid = reference[self._rows], valid[self._rows]
         self.position = 0
         self.loops = 0
         self.waits = 0
@@ -292,7 +292,10 @@ class ReplaySource(Source):
             return None
         log_t = t - segments[which][1]
         k = min(bisect.bisect_left(self._t, log_t - 1e-9), len(self._t) - 1)
-        return self._reference[k]
+        if not self._reference_valid[k]:
+            return None
+        w, x, y, z = self._reference[k].tolist()
+        return w, x, y, z
 
     @property
     def has_reference(self) -> bool:
