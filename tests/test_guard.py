@@ -336,5 +336,6 @@ def test_the_page_opened_with_its_token_keeps_working_through_the_cookie():
         health = browser.evaluate("window.imutrack.health")
         status = browser.evaluate("fetch('/orientation').then(r => r.status)")
     assert health["samples"]["integrated"] == 3 and status == 200
-    assert ("GET", "/stream", 200) in served.seen and ("GET", "/health", 200) in served.seen
+    streams = [path for method, path, code in served.seen if path.endswith("/stream") and code == 200]
+    assert streams and ("GET", "/health", 200) in served.seen  # the device rows' SSE, the health poll
     assert not [s for s in served.seen if s[2] == 401]
