@@ -5,9 +5,9 @@ every sample: each window has a LEVEL of fixed-width time buckets (``WINDOWS``),
 sample, as its chunk reaches the tracker, is folded into the bucket of its time at every level
 (``History.add``, in the estimator's thread, queues the chunk's rows; they are folded in,
 vectorised, when a batch is asked for or FOLD_S after the first: one ``reduceat`` per level
-and group for all of them). A request only
-slices the buckets it is sent (``History.batch``): nothing per request is proportional to the
-samples.
+and group for all of them). A request only slices the buckets it is sent (``History.batch``):
+nothing per request is proportional to the samples. Memory: about 1.7 MB per device, whatever
+its rate.
 
 Bucket ``i`` of a level of width ``w`` (s) holds the rows with ``i * w <= t < (i + 1) * w`` (t:
 s, the source's clock); it reports, per channel, the smallest and largest value and the value

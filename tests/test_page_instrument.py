@@ -241,3 +241,15 @@ def test_freeze_holds_the_view_and_a_token_service_works_from_its_page():
         browser.evaluate("document.getElementById('reset').click()")
         wait_for(lambda: browser.evaluate("document.getElementById('result').textContent").startswith("reset: done"),
                  what="a reset authorised by the token")
+
+
+def test_a_dropped_websocket_is_opened_again():
+    tracker = Tracker(SimSource("random", rate_hz=200.0), FusionFilter(), name="imu")
+    with running_server(create_app(tracker)) as url, Browser(url + "/") as browser:
+        loaded(browser)
+        wait_for(lambda: browser.evaluate("window.imutrack.plots.batches > 2"), what="plots")
+        browser.evaluate("window.imutrack.plots.feed.ws.close(); true")  # as a lost connection would
+        wait_for(lambda: browser.evaluate("window.imutrack.plots.feed.reconnects === 1"
+                                          " && window.imutrack.plots.feed.ws.readyState === 1"), what="a new socket")
+        batches = browser.evaluate("window.imutrack.plots.batches")
+        wait_for(lambda: browser.evaluate("window.imutrack.plots.batches") > batches + 2, what="batches again")
