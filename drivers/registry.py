@@ -5,6 +5,7 @@
     sensorserver://PHONE:8080                          drivers.phone.sensorserver.open_url
     phyphox://PHONE:8080                               drivers.phone.phyphox.open_url
     sensorlogger:?platform=android                     drivers.phone.sensorlogger.open_url
+    mqtt://BROKER:1883/lab/+/imu (mqtts:// with TLS)   drivers.mqtt.source.open_url
 
 Other rooms add their own schemes with ``register_scheme`` (the simulator registers ``sim``
 when ``imutrack.simulator`` is imported; drivers never import the simulator). A handler is
@@ -40,6 +41,8 @@ _HANDLERS: dict[str, Handler | str] = {
     "sensorserver": "imutrack.drivers.phone.sensorserver:open_url",
     "phyphox": "imutrack.drivers.phone.phyphox:open_url",
     "sensorlogger": "imutrack.drivers.phone.sensorlogger:open_url",
+    "mqtt": "imutrack.drivers.mqtt.source:open_url",
+    "mqtts": "imutrack.drivers.mqtt.source:open_url",
 }
 
 

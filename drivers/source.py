@@ -22,6 +22,10 @@ Counters have one verb per kind of thing, and the same names wherever they mean 
 * ``Tracker.health()`` (service) assembles ``/health`` from them; the estimator's own
   ``diagnostics()`` (bias, rest, flags, skipped readings) go out with every estimate.
 
+A ``FleetSource`` is many devices behind one URL (an MQTT topic filter with wildcards): it is
+not run itself; ``watch(on_device)`` starts it, and each device it finds becomes a Source of
+its own, run like any other (its own buffer, estimator and counters).
+
 A ``PushSource`` opens no connection of its own: the device sends its data to the
 service (an HTTP POST to ``/push/<push_path>``), which hands each request body to
 ``accept``. The service mounts that endpoint only when its source is a PushSource, so
@@ -36,9 +40,11 @@ from collections.abc import Callable
 
 from imutrack.orientation.sample import Sample
 
-__all__ = ["PushSource", "Sink", "Source"]
+__all__ = ["FleetSource", "OnDevice", "PushSource", "Sink", "Source"]
 
 Sink = Callable[[Sample], bool]
+#: ``on_device(name, source) -> accepted``: a FleetSource hands each device it finds to the service.
+OnDevice = Callable[[str, "Source"], bool]
 
 
 class Source(ABC):
@@ -101,3 +107,30 @@ class PushSource(Source):
         not used; optionally "notice", a text for the device's user (the endpoint answers an
         accepted body that has one with 499 and the text, which Sensor Logger shows).
         """
+
+
+class FleetSource(Source):
+    """Many devices behind one URL; see the module docstring.
+
+    ``watch(on_device)`` starts the fleet (returns at once). When a device's first data arrives,
+    ``on_device(name, source)`` is called, in the fleet's own thread, with its name (as the fleet
+    derives it, e.g. the topic level a wildcard matched) and a Source that delivers that device's
+    samples once it is run; what arrives before it runs is kept (a bounded number of samples).
+    ``on_device`` answers False to refuse a device (a name the service cannot use, too many
+    devices): the fleet then ignores that device's data (counted). ``close()`` stops the fleet.
+    A fleet cannot be run as one source: ``run`` raises UsageError.
+    """
+
+    @abstractmethod
+    def watch(self, on_device: OnDevice) -> None:
+        """Start the fleet: hand each device it finds to ``on_device``."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Stop the fleet (its devices' sources stop delivering)."""
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        from imutrack.errors import UsageError
+
+        raise UsageError(f"{self.name} names many devices (a topic filter with wildcards): serve it, and each "
+                         "device is tracked on its own; to record one device, name its topic without wildcards")

@@ -6,7 +6,8 @@
   when there is no ``:`` (``sim``, ``sim?rate=100``);
 * ``target``: what follows the scheme (and an optional ``//``) up to ``?``,
   percent-decoded: a file (``replay:/data/run%201.csv``), a port (``serial:///dev/ttyUSB0``,
-  ``serial://COM3``), a phone's ``HOST[:PORT]`` (``host_port``), a motion profile (``sim:coning``);
+  ``serial://COM3``), a phone's ``HOST[:PORT]`` (``host_port``), a broker's
+  ``[USER[:PASSWORD]@]HOST[:PORT]/TOPIC`` (``endpoint``), a motion profile (``sim:coning``);
 * ``query``: the ``KEY=VALUE`` pairs (percent-decoded), in order.
 
 A scheme's handler declares its options, each an ``Option(name, kind, keyword)``, and reads
@@ -34,7 +35,7 @@ from urllib.parse import parse_qsl, unquote, urlsplit
 
 from imutrack.errors import SourceUrlError
 
-__all__ = ["SourceUrl", "Option", "Kind", "BOOLEAN", "TEXT", "Number", "Choice", "NameList"]
+__all__ = ["SourceUrl", "Endpoint", "Option", "Kind", "BOOLEAN", "TEXT", "Number", "Choice", "NameList"]
 
 
 class Kind(Protocol):
@@ -257,10 +258,31 @@ class SourceUrl:
         """``(host, port)`` of a ``HOST[:PORT]`` target (an IPv6 address in brackets), port default_port."""
         example = f"e.g. {self.scheme}://192.168.1.20:{default_port}"
         parts = urlsplit("//" + self.target)
-        if not parts.hostname:
-            raise self.error(f"no address, {example}")
         if parts.path not in ("", "/"):
             raise self.error(f"the target is HOST[:PORT], {example}")
+        return self._split_host_port(parts, default_port, example)
+
+    def endpoint(self, default_port: int, example: str) -> Endpoint:
+        """The ``[USER[:PASSWORD]@]HOST[:PORT][/PATH]`` target of a network URL (``mqtt://u:p@broker:1883/lab/+``),
+        split before percent-decoding, so that an encoded ``@``, ``:`` or ``/`` in the user or password
+        stays theirs; ``#`` and ``+`` are literal (the path may be an MQTT topic filter). ``example``
+        completes the errors ("e.g. ...")."""
+        head = self.text.partition("?")[0].partition(":")[2]
+        head = head[2:] if head.startswith("//") else head
+        authority, _, path = head.partition("/")
+        userinfo, at, host_port = authority.rpartition("@")
+        parts = urlsplit("//" + host_port)
+        if parts.path or parts.query or parts.fragment:
+            raise self.error(f"the address is HOST[:PORT], e.g. {example}")
+        host, port = self._split_host_port(parts, default_port, f"e.g. {example}")
+        user, colon, password = userinfo.partition(":")
+        return Endpoint(host, port, unquote(path), unquote(user) if at else None,
+                        unquote(password) if colon else None)
+
+    def _split_host_port(self, parts, default_port: int, example: str) -> tuple[str, int]:
+        """(host, port) of an already split ``//HOST[:PORT]``; errors end with ``example``."""
+        if not parts.hostname:
+            raise self.error(f"no address, {example}")
         try:
             port = parts.port
         except ValueError:
@@ -268,3 +290,16 @@ class SourceUrl:
         if port == 0:
             raise self.error(f"the port must be an integer in 1..65535, {example}")
         return parts.hostname, default_port if port is None else port
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """The parts of a ``[USER[:PASSWORD]@]HOST[:PORT][/PATH]`` target (SourceUrl.endpoint), each percent-decoded:
+    ``path`` is what follows the first ``/`` after the address ("" when nothing does); ``username`` and
+    ``password`` are None when the URL gives none."""
+
+    host: str
+    port: int
+    path: str
+    username: str | None = None
+    password: str | None = None

@@ -3,7 +3,7 @@
     GET /              the live page: a 3D view of the device, the numbers, the health
     GET /orientation   the latest estimate (JSON, see service.state), 503 before the first sample
     GET /stream        the estimate as a live Server-Sent Events stream (?hz=30 caps the rate)
-    GET /health        liveness, source status, sample and drop counters
+    GET /health        liveness, source status, sample and drop counters (and --publish's, as publish)
     GET /calibration   the calibration in force and the magnetometer's coverage of the sphere (points)
     POST /reset        restart the estimator (it re-initialises from the next samples)
     POST /tare         ?kind=heading: the current heading becomes zero;
@@ -32,6 +32,7 @@ from .api import calibration, control, docs, health, orientation, page, push
 from .api.errors import EXCEPTION_HANDLERS, error_responses
 from .api.streams import Streams
 from .guard import Guard
+from .publish import Publisher
 from .settings import Settings
 from .tracker import Tracker
 
@@ -40,12 +41,16 @@ __all__ = ["create_app"]
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI):
-    tracker = app.state.tracker
+    tracker, publisher = app.state.tracker, app.state.publisher
+    if publisher is not None:  # first: it sets the will of the broker's connection before anything connects
+        publisher.start()
     tracker.start()
     try:
         yield
     finally:
         tracker.stop()
+        if publisher is not None:
+            publisher.stop()
 
 
 #: Responses the guard may give any route, and those it gives state-changing routes besides.
@@ -56,8 +61,11 @@ _GUARDED = error_responses({
 _STATE_CHANGING = error_responses({403: "sent by a page of another origin (error cross_origin)"})
 
 
-def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
+def create_app(tracker: Tracker, settings: Settings | None = None, publisher: Publisher | None = None) -> FastAPI:
     """An app that starts ``tracker`` on startup and stops it on shutdown.
+
+    ``publisher``: a service.publish.Publisher (``--publish``) that watches the tracker; it is
+    started before the tracker and stopped after it, and ``/health`` reports it as ``publish``.
 
     ``settings``: where it listens, its token and its bounds; default: the ``IMUTRACK_*``
     environment over the defaults. A host beyond loopback without a token is a ConfigError:
@@ -77,6 +85,7 @@ def create_app(tracker: Tracker, settings: Settings | None = None) -> FastAPI:
         exception_handlers=EXCEPTION_HANDLERS,
     )
     app.state.tracker = tracker
+    app.state.publisher = publisher
     app.state.settings = settings
     app.state.streams = Streams(settings.max_streams)
     included = [(orientation.router, "", _GUARDED), (health.router, "", _GUARDED), (page.router, "", _GUARDED),

@@ -37,6 +37,8 @@ class Settings(BaseSettings):
     mode: Mode = Field("auto", description="estimator mode; auto: from the sensors the source has")
     params: Path | None = Field(None, description="estimator parameters: a JSON or TOML file of FusionParams names "
                                 "and values (none: the documented set)")
+    publish: str | None = Field(None, description="an MQTT broker to publish each device's orientation and status on: "
+                                "mqtt://BROKER[:PORT]/PREFIX?hz=30&qos=0&retain=true (README: MQTT; none: off)")
     host: str = Field("127.0.0.1", description="address to listen on (loopback unless told otherwise)")
     port: int = Field(8000, ge=0, le=65535, description="TCP port; 0 picks a free one")
     log_level: Literal["critical", "error", "warning", "info", "debug"] = Field(

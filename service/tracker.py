@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from typing import Protocol
 
 from imutrack.drivers.source import Source
@@ -100,6 +101,8 @@ class Tracker:
         self._estimator_counts: dict[str, int] = estimator.diagnostics()["counts"]
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
+        #: Called (no arguments, in the estimator's thread) after each state is published.
+        self._listeners: tuple[Callable[[], None], ...] = ()
         self._stop_reading = threading.Event()
         self._reader_done = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -174,6 +177,14 @@ class Tracker:
             if self._last_sample is not None:
                 self._publish(self._last_sample)
 
+    def add_listener(self, listener: Callable[[], None]) -> None:
+        """Call ``listener()`` after each published state (in the estimator's thread: keep it short,
+        e.g. ``loop.call_soon_threadsafe``)."""
+        self._listeners = (*self._listeners, listener)
+
+    def remove_listener(self, listener: Callable[[], None]) -> None:
+        self._listeners = tuple(known for known in self._listeners if known is not listener)
+
     def _process(self, samples: list[Sample]) -> None:
         step = self.clock.step
         estimator = self.estimator
@@ -213,6 +224,8 @@ class Tracker:
             rate_hz=1.0 / period if period and math.isfinite(period) else None,
             diagnostics=diagnostics,
         )
+        for listener in self._listeners:
+            listener()
 
     # -- reporting -----------------------------------------------------------------
 

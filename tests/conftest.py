@@ -20,3 +20,15 @@ def broad_trials() -> list[Path]:
     if not trials:
         pytest.skip(f"BROAD recordings not present at {BROAD}")
     return trials
+
+
+@pytest.fixture
+def mosquitto(tmp_path):
+    """A real mosquitto broker on a free 127.0.0.1 port, with a config file of its own, stopped after
+    the test (support.mqtt.Mosquitto); skipped, saying why, where mosquitto is not installed."""
+    from support.mqtt import MISSING, Mosquitto
+
+    if MISSING:
+        pytest.skip(MISSING)
+    with Mosquitto(tmp_path) as broker:
+        yield broker

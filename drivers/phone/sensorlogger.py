@@ -262,6 +262,11 @@ class SensorLoggerPushSource(PushSource):
             self._drain(sink)
         self._drain(sink, flush=True)  # what was accepted is delivered, in order
 
+    def drain(self, sink: Sink) -> None:
+        """Deliver what ``accept`` queued that is due, now, in the caller's thread: for a caller that
+        has no thread of its own for ``run`` (the MQTT source hands it each message's body)."""
+        self._drain(sink)
+
     def _drain(self, sink: Sink, flush: bool = False) -> None:
         """Put the queued batches in order and deliver those that are due (``flush``: all)."""
         with self._ready:

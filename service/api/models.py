@@ -15,8 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from ..state import EULER_CONVENTION
 
 __all__ = ["CalibrationModel",
-           "DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PushResultModel",
-           "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
+           "DiagnosticsModel", "EulerModel", "FaultCountsModel", "HealthModel", "OrientationModel", "PublishModel",
+           "PushResultModel", "QuaternionModel", "SourceHealthModel", "SourceTimeModel", "TimeFaultsModel"]
 
 
 class _Closed(BaseModel):
@@ -155,6 +155,21 @@ class CalibrationDocumentModel(_Closed):
     coverage: CoverageModel
 
 
+class PublishModel(_Closed):
+    """What ``--publish`` sends to its MQTT broker (service.publish)."""
+
+    url: str = Field(description="the broker and topic prefix (no password)")
+    instance: str = Field(description="this service's MQTT client id, which names it in the status topics")
+    hz: float = Field(description="documents per second per device, at most")
+    qos: int = Field(description="QoS of the documents")
+    retain: bool = Field(description="documents are retained")
+    devices: list[str] = Field(description="the devices published")
+    documents: int = Field(description="documents published")
+    statuses: int = Field(description="status messages published")
+    dropped: int = Field(description="messages the client refused (broker not connected, in-flight window full)")
+    broker: dict = Field(description="the client's state: broker, state, messages_in, messages_out, publish_dropped")
+
+
 class HealthModel(_Closed):
     status: Literal["ok", "degraded"] = Field(description="ok: live; degraded: no fresh samples")
     live: bool = Field(description="the source is live and delivered a sample recently")
@@ -166,6 +181,7 @@ class HealthModel(_Closed):
     time_faults: TimeFaultsModel
     last_sample_age_s: float | None = Field(description="s since the last integrated sample (null: none yet)")
     calibration: CalibrationModel | None = Field(None, description="the calibration in force (null: none)")
+    publish: PublishModel | None = Field(None, description="--publish: what goes to the MQTT broker (absent without)")
 
 
 class PushResultModel(_Closed):

@@ -18,14 +18,20 @@ import socket
 import typing
 
 from imutrack.drivers import open_source
-from imutrack.errors import ImutrackError
+from imutrack.drivers.mqtt.source import MqttDeviceSource
+from imutrack.drivers.source import FleetSource
+from imutrack.errors import ImutrackError, UsageError
 from imutrack.orientation.fusion import FusionFilter
 
 from ..params_file import load_params
+from ..publish import Publisher
 from ..settings import DEFAULTS, ENV_PREFIX, Settings, flag
 from .common import log_warnings
 
 __all__ = ["add_parser"]
+
+#: The name of the one device this service tracks (its topics under --publish: PREFIX/default/...).
+DEVICE_NAME = "default"
 
 
 def add_parser(commands) -> None:
@@ -64,15 +70,25 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.model_copy(update={"token": secrets.token_urlsafe(24)})
     params = None if settings.params is None else load_params(settings.params)
     source = open_source(settings.source)
+    if isinstance(source, FleetSource):
+        raise UsageError(f"{source.name} names many devices (a topic filter with wildcards); this service tracks one "
+                         "device: name one topic")
+    publisher = None if settings.publish is None else Publisher(settings.publish)
+    if publisher is not None and isinstance(source, MqttDeviceSource) and publisher.subscribes_to(
+            source.subscription.topic_filter):
+        raise UsageError(f"--source {source.name} would receive what --publish {publisher.url} sends: give them "
+                         "topics apart")
     estimator = FusionFilter(params, mode=settings.mode)
     tracker = Tracker(source, estimator, buffer_capacity=settings.buffer_capacity, stale_after_s=settings.stale_after_s)
+    if publisher is not None:
+        publisher.watch(DEVICE_NAME, tracker)
     # Bind here, so that --port 0 picks a free port and the real one is printed.
     try:
         sock = socket.create_server((settings.host, settings.port))
     except OSError as exc:
         raise ImutrackError(f"cannot listen on {settings.host}:{settings.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
-    server = Server(create_app(tracker, settings), settings)
+    server = Server(create_app(tracker, settings, publisher), settings)
     shown = f"[{host}]" if ":" in host else host
     query = "" if settings.token is None else f"?token={settings.token}"
     print(f"imutrack: serving {source.name} on http://{shown}:{port}/{query} "

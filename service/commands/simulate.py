@@ -1,8 +1,9 @@
-"""imutrack simulate: the simulated IMU onto a pseudo-terminal, stdout, or a log file.
+"""imutrack simulate: the simulated IMU onto a pseudo-terminal, stdout, a log file, or an MQTT broker.
 
     imutrack simulate --protocol witmotion --pty      # prints the pty's path, streams at the real rate
     imutrack simulate --protocol imutrack > bytes.txt # the same bytes on stdout
     imutrack simulate --output sim.csv --duration 60  # a log with the ground truth, as fast as possible
+    imutrack simulate --mqtt 'mqtt://127.0.0.1:1883/lab/+/imu' --devices 4 --rate 200   # devices on a broker
     imutrack simulate -o distorted.csv --mag-hard-iron 25,-12,8 --mag-soft-iron 1.1,0.05,0,0.05,0.92,0,0,0,1.02 \
         --gyro-bias 0.02,-0.01,0.005                   # a miscalibrated sensor (the truth in the log's notes)
 """
@@ -19,13 +20,13 @@ from imutrack.simulator.imu import ImuSpec, distortion_note
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
 
-from .common import stop_on_signals
+from .common import log_warnings, stop_on_signals
 
 __all__ = ["add_parser"]
 
 
 def add_parser(commands) -> None:
-    sim = commands.add_parser("simulate", help="run the simulated IMU onto a pty, stdout or a log")
+    sim = commands.add_parser("simulate", help="run the simulated IMU onto a pty, stdout, a log or an MQTT broker")
     sim.add_argument("--profile", default="random", choices=PROFILES, help="motion profile (default: random)")
     sim.add_argument("--rate", type=float, default=200.0, help="sample rate, Hz (default 200)")
     sim.add_argument("--seed", type=int, default=0, help="random seed of the motion and the noise")
@@ -40,6 +41,12 @@ def add_parser(commands) -> None:
     target = sim.add_mutually_exclusive_group()
     target.add_argument("--pty", action="store_true", help="create a pseudo-terminal and stream the device onto it")
     target.add_argument("--output", "-o", metavar="LOG", help="write an imutrack CSV log with the ground truth")
+    target.add_argument("--mqtt", metavar="URL",
+                        help="publish on an MQTT broker, one message per sample: mqtt://BROKER[:PORT]/TOPIC "
+                        "(a + level in TOPIC: one device per name imu1..imuN, see --devices)")
+    sim.add_argument("--devices", type=int, default=1, help="with --mqtt: how many devices (default 1)")
+    sim.add_argument("--payload", default="imuline", choices=("imuline", "json"),
+                     help="with --mqtt: $IMU lines or imutrack JSON samples (default imuline)")
     sim.add_argument("--link", metavar="PATH",
                      help="with --pty: also keep a symlink PATH to the pty (as /dev/serial/by-id does)")
     sim.add_argument("--protocol", default="imutrack", help="wire protocol for --pty and stdout (default: imutrack)")
@@ -127,6 +134,26 @@ def _write_log(source: SimSource, path: str, duration: float) -> int:
     return 0
 
 
+def _publish(args: argparse.Namespace, spec: ImuSpec | None) -> int:
+    from imutrack.simulator.mqtt import MqttDevices
+
+    try:
+        devices = MqttDevices(args.mqtt, devices=args.devices, profile=args.profile, rate_hz=args.rate, seed=args.seed,
+                              spec=spec, payload=args.payload, speed=args.speed)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    log_warnings()
+    stop = threading.Event()
+    stop_on_signals(stop, None if args.duration is None else args.duration / args.speed)
+    count = len(devices.topics)
+    what = f"{count} devices" if count > 1 else "a device"
+    print(f"imutrack simulate: {what} at {args.rate:g} Hz publishing {args.payload} on {devices.url}", flush=True)
+    print(f"  serve {'them' if count > 1 else 'it'} with: imutrack serve --source '{devices.url}'", flush=True)
+    devices.run(stop)
+    print(f"imutrack simulate: {devices.published} messages published, {devices.dropped} dropped", file=sys.stderr)
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         spec = _spec(args)
@@ -135,6 +162,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.output:
         return _write_log(source, args.output, 60.0 if args.duration is None else args.duration)
+    if args.mqtt:
+        return _publish(args, spec)
     from imutrack.simulator.device import SimulatedDevice
     from imutrack.simulator.pty import PtyDevice
 

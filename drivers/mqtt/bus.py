@@ -1,0 +1,382 @@
+"""The one MQTT client of a process for each broker: its connection, subscriptions and publishes.
+
+``bus_for(broker)`` gives the process's ``Bus`` for that broker, made at the first call: a
+source's subscription, ``--publish`` and the simulator on one broker share one client and one
+TCP connection (one client per broker per process; two URLs naming the same broker with other
+credentials or TLS files are a ConfigError). The client is the Eclipse paho client
+(``paho-mqtt`` 2.x, MQTT 3.1.1, clean session), the optional extra ``imutrack[mqtt]``.
+
+Threads. A Bus runs from the first ``acquire()`` to the matching last ``release()``, in a
+network thread of its own: it connects, waits for the socket, and reads (so every message
+handler runs in that thread: keep handlers short, they hold up the reading). Publishes come
+from any thread (the estimator's, the publisher's) and are written at once by the caller;
+one lock serialises the client between the network thread and publishers, which is why the
+client's network loop is driven here with ``loop_read`` / ``loop_write`` / ``loop_misc`` and
+not paho's own ``loop_start`` thread.
+
+Connection. Every try is counted by a ``drivers.live.Link``: a broker that is down at start
+is one warning on the ``imutrack.drivers`` logger, then retries with exponential backoff
+(``BACKOFF_MIN`` .. ``BACKOFF_MAX`` s); a broker that refuses the connection (bad
+credentials, not authorised) is tried again every ``REFUSED_RETRY`` s, and says why in
+``last_error``. After every (re)connect the subscriptions are made again, then the
+``on_connect`` hooks run (``--publish`` republishes its status and latest documents), in
+the network thread.
+
+Publishing is bounded: at most ``max_in_flight`` messages are on their way at once (written
+to the socket but not yet sent, for QoS 0; not yet acknowledged, for QoS 1 and 2). A publish
+beyond that, or while the broker is not connected, is refused and counted by reason in
+``publish_dropped`` (documents are latest values: nothing is queued to be replayed later).
+``status()`` reports the broker's ``state`` (connected, connecting, refused, stopped), the
+link's counters, ``messages_in``, ``messages_out`` and the drops.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import select
+import ssl
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from imutrack.errors import ConfigError, SourceError, require
+
+from ..live import Link
+from .broker import Broker, default_client_id
+from .topics import TopicFilter
+
+__all__ = ["Bus", "Subscription", "bus_for", "buses"]
+
+#: What needs the extra, in its one-line error.
+PURPOSE = "MQTT (mqtt:// sources, --publish, simulate --mqtt)"
+
+Handler = Callable[[str, bytes], None]
+
+
+@dataclass(eq=False)
+class Subscription:
+    """One subscribed filter: ``handler(topic, payload)`` gets its messages, in the network thread."""
+
+    topic_filter: TopicFilter
+    qos: int
+    handler: Handler
+
+
+class Bus:
+    """The client of one broker; see the module docstring."""
+
+    BACKOFF_MIN = 0.1  # s
+    BACKOFF_MAX = 5.0  # s
+    REFUSED_RETRY = 30.0  # s between tries while the broker refuses the connection
+    CONNECT_TIMEOUT = 5.0  # s, bound of the TCP connect and TLS handshake
+    WAIT_S = 0.05  # s, longest wait for the socket: bounds the reaction to stop and to queued writes
+    CLOSE_S = 1.0  # s given to the last writes (and the DISCONNECT) when the bus stops
+
+    def __init__(self, broker: Broker, max_in_flight: int = 1000) -> None:
+        self._mqtt: Any = require("paho.mqtt.client", "mqtt", PURPOSE)
+        self.broker = broker
+        self.client_id = broker.client_id or default_client_id()
+        self.max_in_flight = max_in_flight
+        self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX, name=f"MQTT broker {broker.url}")
+        self.messages_in = 0
+        self.messages_out = 0
+        self.publish_dropped = {"not_connected": 0, "in_flight_full": 0, "refused": 0}
+        self.handler_errors = 0
+        self.refused: str | None = None  # why the broker refuses the connection, while it does
+        self.refused_subscriptions: list[str] = []
+        self._subscriptions: list[Subscription] = []
+        self._on_connect: list[Callable[[], None]] = []
+        self._will: tuple[str, bytes, int, bool] | None = None
+        self._ssl_context = _ssl_context(broker) if broker.tls else None
+        self._client: Any = None
+        self._lock = threading.RLock()  # the client: network thread and publishers
+        self._users = 0
+        self._users_lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._up = False  # CONNACK accepted, socket open
+        self._fresh = False  # connected since the hooks last ran
+        self._in_flight = 0
+
+    # -- configuration (before the first acquire) ------------------------------------------
+    def set_will(self, topic: str, payload: bytes, qos: int = 0, retain: bool = True) -> None:
+        """The message the broker publishes if this client dies without disconnecting."""
+        if self._client is not None:
+            raise RuntimeError("the will is set before the bus first connects")
+        self._will = (topic, payload, qos, retain)
+
+    def add_on_connect(self, hook: Callable[[], None]) -> None:
+        """Run ``hook()`` after every (re)connect, in the network thread (it may publish)."""
+        self._on_connect.append(hook)
+
+    def remove_on_connect(self, hook: Callable[[], None]) -> None:
+        with contextlib.suppress(ValueError):
+            self._on_connect.remove(hook)
+
+    def merge(self, broker: Broker) -> None:
+        """Check that ``broker`` (another URL naming this broker) agrees with this bus's settings;
+        adopt its client id if this bus has none yet and has not connected."""
+        mine = self.broker
+        if (broker.username, broker.password, broker.ca, broker.cert, broker.key) != (
+                mine.username, mine.password, mine.ca, mine.cert, mine.key):
+            raise ConfigError(f"two MQTT URLs name {mine.url} with different credentials or TLS files: imutrack keeps "
+                              "one connection per broker, give them the same")
+        if broker.client_id and broker.client_id != self.client_id:
+            if mine.client_id or self._client is not None:
+                raise ConfigError(f"two MQTT URLs name {mine.url} with different client_id ({self.client_id}, "
+                                  f"{broker.client_id}): imutrack keeps one connection per broker")
+            self.client_id = broker.client_id
+
+    # -- subscriptions -----------------------------------------------------------------------
+    def subscribe(self, topic_filter: TopicFilter, qos: int, handler: Handler) -> Subscription:
+        """Subscribe ``handler`` to ``topic_filter`` (now if connected, and after every reconnect)."""
+        subscription = Subscription(topic_filter, qos, handler)
+        with self._lock:
+            self._subscriptions = [*self._subscriptions, subscription]
+            if self._up:
+                self._client.subscribe(topic_filter.text, qos)
+        return subscription
+
+    def unsubscribe(self, subscription: Subscription) -> None:
+        with self._lock:
+            self._subscriptions = [s for s in self._subscriptions if s is not subscription]
+            still = any(s.topic_filter.text == subscription.topic_filter.text for s in self._subscriptions)
+            if self._up and not still:
+                self._client.unsubscribe(subscription.topic_filter.text)
+
+    # -- publishing ----------------------------------------------------------------------------
+    def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool:
+        """Send one message (from any thread); False, counted in ``publish_dropped``, when it is refused."""
+        if not self._up:
+            self.publish_dropped["not_connected"] += 1
+            return False
+        with self._lock:
+            if self._in_flight >= self.max_in_flight:
+                self.publish_dropped["in_flight_full"] += 1
+                return False
+            self._in_flight += 1
+            rc = self._client.publish(topic, payload, qos, retain).rc
+            if rc != self._mqtt.MQTT_ERR_SUCCESS:
+                self._in_flight -= 1
+                self.publish_dropped["not_connected" if rc == self._mqtt.MQTT_ERR_NO_CONN else "refused"] += 1
+                return False
+            self.messages_out += 1
+        return True
+
+    @property
+    def connected(self) -> bool:
+        return self._up
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def acquire(self) -> None:
+        """One more user: the first starts the network thread (returns at once; it connects in the background)."""
+        with self._users_lock:
+            self._users += 1
+            if self._users > 1:
+                return
+            if self._client is None:
+                self._client = self._make_client()
+            self._stop.clear()
+            self._thread = threading.Thread(target=self._run, name=f"imutrack-mqtt-{self.broker.host}", daemon=True)
+            self._thread.start()
+
+    def release(self, timeout: float = 5.0) -> None:
+        """One user fewer: the last disconnects cleanly (the will is not sent) and stops the thread."""
+        with self._users_lock:
+            if self._users == 0:
+                return
+            self._users -= 1
+            if self._users:
+                return
+            self._stop.set()
+            thread, self._thread = self._thread, None
+        if thread is not None:
+            thread.join(timeout)
+
+    def _make_client(self):
+        mqtt = self._mqtt
+        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id, protocol=mqtt.MQTTv311,
+                             clean_session=True)
+        client.connect_timeout = self.CONNECT_TIMEOUT
+        client.max_inflight_messages_set(self.max_in_flight)
+        if self.broker.username is not None:
+            client.username_pw_set(self.broker.username, self.broker.password)
+        if self._ssl_context is not None:
+            client.tls_set_context(self._ssl_context)
+        if self._will is not None:
+            topic, payload, qos, retain = self._will
+            client.will_set(topic, payload, qos, retain)
+        client.on_connect = self._connected
+        client.on_message = self._message
+        client.on_publish = self._published
+        client.on_subscribe = self._subscribed
+        return client
+
+    # -- the network thread --------------------------------------------------------------------
+    def _run(self) -> None:
+        link, stop, client = self.link, self._stop, self._client
+        while not stop.is_set():
+            link.attempt()
+            try:
+                with self._lock:
+                    self._in_flight = 0
+                    client.connect(self.broker.host, self.broker.port, keepalive=round(self.broker.keepalive))
+            except (OSError, ValueError) as exc:  # refused, unreachable, timed out, TLS (ssl.SSLError is an OSError)
+                link.fail(f"cannot connect: {exc}")
+                link.wait(stop)
+                continue
+            lost = self._serve()
+            self._up = False
+            if stop.is_set():
+                break
+            link.fail(lost)
+            link.wait(stop, self.REFUSED_RETRY if self.refused else 0.0)
+        self._close()
+        link.down()
+
+    def _serve(self) -> str:
+        """Read and write until the connection ends or the bus stops; why it ended."""
+        mqtt, client, stop = self._mqtt, self._client, self._stop
+        success = mqtt.MQTT_ERR_SUCCESS
+        while not stop.is_set():
+            sock = client.socket()
+            if sock is None:
+                return self.refused or "the broker closed the connection"
+            readable = bool(getattr(sock, "pending", lambda: 0)())  # TLS: bytes already decrypted
+            if not readable:
+                try:
+                    ready, _, _ = select.select([sock], [sock] if client.want_write() else [], [], self.WAIT_S)
+                except (OSError, ValueError) as exc:
+                    return f"connection lost: {exc}"
+                readable = bool(ready)
+            with self._lock:
+                rc = client.loop_read() if readable else success
+                if rc == success and client.want_write():
+                    rc = client.loop_write()
+                if rc == success:
+                    rc = client.loop_misc()
+            if rc != success:
+                return self.refused or f"connection lost: {mqtt.error_string(rc)}"
+            if self._fresh:
+                self._fresh = False
+                for hook in tuple(self._on_connect):
+                    try:
+                        hook()
+                    except Exception:  # a hook's failure must not take the connection down
+                        self.handler_errors += 1
+        return "stopped"
+
+    def _close(self) -> None:
+        """Disconnect cleanly (the broker then drops the will), after the writes already queued."""
+        client = self._client
+        with self._lock:
+            self._up = False
+            if client.socket() is not None:
+                client.disconnect()  # written at once unless the socket is full
+        deadline = time.monotonic() + self.CLOSE_S
+        while client.socket() is not None and client.want_write() and time.monotonic() < deadline:
+            time.sleep(0.005)
+            with self._lock:
+                client.loop_write()
+        sock = client.socket()
+        if sock is not None:  # the last writes did not go out in time: close without a DISCONNECT
+            sock.close()
+
+    # -- paho's callbacks (in the network thread, under the lock) --------------------------------
+    def _connected(self, client, userdata, flags, reason_code, properties) -> None:
+        if reason_code.is_failure:
+            self.refused = f"the broker refused the connection: {reason_code}"
+            return
+        self.refused = None
+        self._up = True
+        self._fresh = True
+        self.link.up()
+        subscriptions = self._subscriptions
+        if subscriptions:
+            client.subscribe([(s.topic_filter.text, s.qos) for s in subscriptions])
+
+    def _subscribed(self, client, userdata, mid, reason_codes, properties) -> None:
+        refused = [str(code) for code in reason_codes if code.is_failure]
+        if refused:
+            self.refused_subscriptions = refused
+            self.link.last_error = f"the broker refused a subscription: {', '.join(refused)}"
+
+    def _message(self, client, userdata, message) -> None:
+        self.messages_in += 1
+        try:
+            topic = message.topic
+        except UnicodeDecodeError:
+            self.handler_errors += 1
+            return
+        payload = message.payload
+        for subscription in self._subscriptions:
+            if subscription.topic_filter.matches(topic):
+                try:
+                    subscription.handler(topic, payload)
+                except Exception:  # never expected: a handler counts its own bad input
+                    self.handler_errors += 1
+
+    def _published(self, client, userdata, mid, reason_code, properties) -> None:
+        if self._in_flight > 0:
+            self._in_flight -= 1
+
+    # -- reporting -----------------------------------------------------------------------------
+    @property
+    def state(self) -> str:
+        """connected, connecting, refused (the broker refuses this client), or stopped."""
+        if self._up:
+            return "connected"
+        if self._thread is None:
+            return "stopped"
+        return "refused" if self.refused else "connecting"
+
+    def status(self) -> dict:
+        """The broker's state and the client's counters (see the module docstring)."""
+        return {
+            "broker": self.broker.url,
+            "client_id": self.client_id,
+            "state": self.state,
+            **self.link.stats(),
+            "messages_in": self.messages_in,
+            "messages_out": self.messages_out,
+            "in_flight": self._in_flight,
+            "publish_dropped": dict(self.publish_dropped),
+            "handler_errors": self.handler_errors,
+            "subscriptions": [s.topic_filter.text for s in self._subscriptions],
+            "refused_subscriptions": list(self.refused_subscriptions),
+        }
+
+
+def _ssl_context(broker: Broker) -> ssl.SSLContext:
+    """TLS that verifies the broker (``ca`` or the system's trust store) and its host name."""
+    try:
+        context = ssl.create_default_context(cafile=broker.ca)
+        if broker.cert:
+            context.load_cert_chain(broker.cert, broker.key)
+    except (OSError, ValueError) as exc:  # ssl.SSLError is an OSError
+        raise SourceError(f"{broker.url}: cannot use the TLS files (ca={broker.ca}, cert={broker.cert}): "
+                          f"{exc}") from None
+    return context
+
+
+_BUSES: dict[tuple, Bus] = {}
+_BUSES_LOCK = threading.Lock()
+
+
+def bus_for(broker: Broker) -> Bus:
+    """The process's Bus for ``broker`` (made at the first call; later ones must agree with it)."""
+    with _BUSES_LOCK:
+        bus = _BUSES.get(broker.key_of_connection)
+        if bus is None:
+            bus = _BUSES[broker.key_of_connection] = Bus(broker)
+        else:
+            bus.merge(broker)
+        return bus
+
+
+def buses() -> list[Bus]:
+    """Every Bus of the process."""
+    with _BUSES_LOCK:
+        return list(_BUSES.values())

@@ -1,0 +1,258 @@
+"""``--publish mqtt://BROKER/PREFIX``: every device's orientation and liveness, onto an MQTT broker.
+
+Topics (PREFIX: the URL's topic; DEVICE: a device's name; INSTANCE: this service's MQTT client id):
+
+    PREFIX/DEVICE/orientation   the device's document (the body of GET /orientation), retained
+    PREFIX/DEVICE/status        {"kind": "device", "device": D, "instance": I, "state": "live" | "stale" | "offline"},
+                                retained, QoS 1, on every change
+    PREFIX/_INSTANCE/status     {"kind": "instance", "instance": I, "state": "online" | "offline" | "dead",
+                                "devices": [...]}, retained, QoS 1
+
+A document goes out when the device's estimate changes, at most ``hz`` a second per device
+(default 30): an estimate due is published at once, in the estimator's thread (no added
+wait); one that comes sooner waits in a publisher thread until its device is due again, and
+replaces any estimate waiting before it (only the latest is ever sent). ``qos`` (0, 1, 2;
+default 0) and ``retain`` (default true: a consumer that subscribes later gets the last
+value at once) apply to documents.
+
+Liveness: a device is ``live`` while its source delivers (GET /health's ``live``), ``stale``
+when it stops (checked every ``STATUS_EVERY_S``), ``offline`` when the service stops. The
+instance is ``online`` from each (re)connect, ``offline`` after a clean stop, and ``dead``
+when it died: that message is the connection's last will, which the broker publishes itself
+when the connection ends without a DISCONNECT (the process was killed or crashed, or the
+network was lost for 1.5 keepalives). A device's status names its instance: a consumer that
+sees that instance ``dead`` knows the device's last status is no longer kept up. Device names
+start with a letter or digit, so ``_INSTANCE`` never collides with one, and
+``PREFIX/+/status`` gives a consumer both kinds.
+
+After every reconnect the instance's status, each device's status and its latest document are
+published again (a broker restarted without persistence has lost the retained ones). The
+publisher shares the process's one client of that broker (drivers.mqtt.bus), whose bounded
+in-flight window counts what it has to refuse (``dropped``).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from imutrack.drivers.mqtt.broker import CONNECTION_OPTIONS, SCHEMES, broker_of
+from imutrack.drivers.mqtt.bus import Bus, bus_for
+from imutrack.drivers.mqtt.topics import TopicFilter, check_topic
+from imutrack.drivers.url import BOOLEAN, Number, Option, SourceUrl
+
+from .tracker import Tracker
+
+__all__ = ["PUBLISH_OPTIONS", "Publisher"]
+
+#: The options of ``--publish`` URLs, besides the connection options of drivers.mqtt.broker.
+PUBLISH_OPTIONS = (
+    Option("hz", Number(above=0.0, at_most=1000.0)),
+    Option("qos", Number(at_least=0, at_most=2, integer=True)),
+    Option("retain", BOOLEAN),
+    *CONNECTION_OPTIONS,
+)
+_STATUS_QOS = 1
+
+
+@dataclass(eq=False)
+class _Device:
+    name: str
+    tracker: Tracker
+    orientation_topic: str
+    status_topic: str
+    listener: Callable[[], None] = field(default=lambda: None)
+    next_at: float = 0.0  # host time (monotonic, s) from which the next document may go
+    pending: bool = False  # an estimate waits for next_at
+    state: str | None = None  # the liveness last published
+
+
+class Publisher:
+    """Publishes the documents and liveness of the devices it ``watch``es; see the module docstring."""
+
+    STATUS_EVERY_S = 0.5  # s between liveness checks
+    DRAIN_S = 1.0  # s given to the last statuses to leave when the publisher stops
+
+    def __init__(self, url: str) -> None:
+        """SourceUrlError for a bad URL (the one parser, drivers.url); MissingDependencyError without paho."""
+        parsed = SourceUrl.parse(url)
+        if parsed.scheme not in SCHEMES:
+            raise parsed.error("--publish takes mqtt://BROKER[:PORT]/PREFIX (or mqtts://), e.g. "
+                               "mqtt://127.0.0.1:1883/imutrack")
+        options = parsed.options(PUBLISH_OPTIONS)
+        broker, prefix = broker_of(parsed, options)
+        prefix = prefix.strip("/")
+        try:
+            check_topic(prefix, "the topic prefix")
+        except ValueError as exc:
+            raise parsed.error(f"{exc}, e.g. mqtt://127.0.0.1:1883/imutrack") from None
+        self.url = f"{broker.url}/{prefix}"
+        self.prefix = prefix
+        self.hz = float(options.get("hz", 30.0))
+        self.qos = int(options.get("qos", 0))
+        self.retain = bool(options.get("retain", True))
+        self.bus: Bus = bus_for(broker)
+        self.documents = 0
+        self.statuses = 0
+        self.dropped = 0
+        self._period = 1.0 / self.hz
+        self._devices: dict[str, _Device] = {}
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._instance_topic = ""
+
+    @property
+    def instance(self) -> str:
+        """This service's name on the bus: its MQTT client id."""
+        return self.bus.client_id
+
+    def watch(self, name: str, tracker: Tracker) -> None:
+        """Publish device ``name``'s estimates (``tracker``'s states) from now on."""
+        device = _Device(name, tracker, f"{self.prefix}/{name}/orientation", f"{self.prefix}/{name}/status")
+        device.listener = lambda: self._changed(device)
+        with self._lock:
+            self._devices = {**self._devices, name: device}
+        tracker.add_listener(device.listener)
+
+    def subscribes_to(self, topic_filter: TopicFilter) -> bool:
+        """True when ``topic_filter`` would deliver what this publisher sends (a loop)."""
+        return topic_filter.overlaps(f"{self.prefix}/+/orientation") or topic_filter.overlaps(f"{self.prefix}/+/status")
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> None:
+        """Set the will and connect (before any source of the same broker starts); returns at once."""
+        self._instance_topic = f"{self.prefix}/_{self.instance}/status"
+        self.bus.set_will(self._instance_topic, self._instance_document("dead"), _STATUS_QOS, True)
+        self.bus.add_on_connect(self._republish)
+        self.bus.acquire()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="imutrack-publish", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        """Publish every device ``offline`` and the instance ``offline``, then let go of the client."""
+        self._stop.set()
+        with self._lock:
+            self._wake.notify()
+        if self._thread is not None:
+            self._thread.join(5.0)
+            self._thread = None
+        with self._lock:
+            for device in self._devices.values():
+                device.tracker.remove_listener(device.listener)
+                self._status(device, "offline")
+            self._send_instance("offline")
+        deadline = time.monotonic() + self.DRAIN_S
+        while self.bus.status()["in_flight"] and time.monotonic() < deadline:
+            time.sleep(0.01)
+        self.bus.remove_on_connect(self._republish)
+        self.bus.release()
+
+    # -- documents -------------------------------------------------------------------------------
+    def _changed(self, device: _Device) -> None:
+        """A new estimate of ``device`` (the estimator's thread): out now if due, else marked pending."""
+        try:
+            now = time.monotonic()
+            with self._lock:
+                if now >= device.next_at:
+                    device.next_at = now + self._period
+                    device.pending = False
+                    self._document(device)
+                elif not device.pending:
+                    device.pending = True
+                    self._wake.notify()
+        except Exception:  # never expected; must not reach the estimator (it would restart)
+            self.dropped += 1
+
+    def _document(self, device: _Device) -> None:
+        """Publish the device's latest document (under the lock)."""
+        state = device.tracker.state
+        if state is None:
+            return
+        if self.bus.publish(device.orientation_topic, state.json_bytes, self.qos, self.retain):
+            self.documents += 1
+        else:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        """The waiting documents, when due, and the liveness checks."""
+        next_check = time.monotonic()
+        while not self._stop.is_set():
+            with self._lock:
+                now = time.monotonic()
+                wake_at = next_check
+                for device in self._devices.values():
+                    if not device.pending:
+                        continue
+                    if device.next_at <= now:
+                        device.pending = False
+                        device.next_at = now + self._period
+                        self._document(device)
+                    else:
+                        wake_at = min(wake_at, device.next_at)
+                self._wake.wait(max(wake_at - now, 0.0005))
+            if time.monotonic() >= next_check:
+                self._check_liveness()
+                next_check = time.monotonic() + self.STATUS_EVERY_S
+
+    # -- liveness --------------------------------------------------------------------------------
+    def _check_liveness(self) -> None:
+        if not self.bus.connected:  # the statuses go out on the next connect (_republish)
+            return
+        for device in list(self._devices.values()):
+            state = "live" if device.tracker.health()["live"] else "stale"
+            if state != device.state:
+                with self._lock:
+                    self._status(device, state)
+
+    def _status(self, device: _Device, state: str) -> None:
+        """Publish the device's liveness (under the lock)."""
+        device.state = state
+        body = {"kind": "device", "device": device.name, "instance": self.instance, "state": state}
+        self._send(device.status_topic, body)
+
+    def _instance_document(self, state: str) -> bytes:
+        body: dict = {"kind": "instance", "instance": self.instance, "state": state}
+        if state != "dead":
+            body["devices"] = sorted(self._devices)
+        return json.dumps(body).encode()
+
+    def _send_instance(self, state: str) -> None:
+        if self.bus.publish(self._instance_topic, self._instance_document(state), _STATUS_QOS, True):
+            self.statuses += 1
+        else:
+            self.dropped += 1
+
+    def _send(self, topic: str, body: dict) -> None:
+        if self.bus.publish(topic, json.dumps(body).encode(), _STATUS_QOS, True):
+            self.statuses += 1
+        else:
+            self.dropped += 1
+
+    def _republish(self) -> None:
+        """After every (re)connect (the client's network thread): the instance, each status, each document."""
+        with self._lock:
+            self._send_instance("online")
+            for device in self._devices.values():
+                self._status(device, device.state or ("live" if device.tracker.health()["live"] else "stale"))
+                self._document(device)
+
+    def stats(self) -> dict:
+        """GET /health's ``publish``: where, how, and the counts."""
+        return {
+            "url": self.url,
+            "instance": self.instance,
+            "hz": self.hz,
+            "qos": self.qos,
+            "retain": self.retain,
+            "devices": sorted(self._devices),
+            "documents": self.documents,
+            "statuses": self.statuses,
+            "dropped": self.dropped,
+            "broker": self.bus.status(),
+        }
