@@ -15,17 +15,23 @@ and spreadsheets)::
     0.005,0.01,-0.002,0.0,0.1,0.0,9.81,20.1,5.0,-40.2
 
 The eight metadata lines are always present (a value may be empty), so the header is
-always line 9. Columns: time ``t_s`` (seconds, written with repr precision so a round trip is bit exact)
-or ``t_ns`` (integer nanoseconds); gyro always; acc and mag only when the source has them;
-optionally ``ref_qw,ref_qx,ref_qy,ref_qz`` (reference orientation w, x, y, z, sensor-to-earth,
-e.g. simulator truth). An empty field is a missing reading. Every row ends in a newline.
+always line 9. Columns (logtable.py): time ``t_s`` (seconds) or ``t_ns`` (integer nanoseconds); gyro
+always; acc and mag only when the source has them; optionally ``ref_qw,ref_qx,ref_qy,ref_qz``
+(reference orientation w, x, y, z, sensor-to-earth, e.g. simulator truth). Floats are written in a
+shortest round-trip form (``repr`` row by row, polars in bulk; ``1e-07`` or ``1e-7``), so a round
+trip is bit exact. An empty field is a missing reading. Every row ends in a newline.
+
+Reading: a log shaped as this writer writes it is parsed at C speed (polars, correctly rounded);
+anything else (blank or comment lines, spaces, quotes, short rows, text) goes through the careful
+line-by-line parser, whose errors name the file and line.
 
 Crash safety of CsvLogWriter: rows are formatted completely in memory, then written and
 fsync'ed together every ``flush_interval_s`` seconds or ``flush_rows`` rows (checked on each
-write). After kill -9 the file holds every row flushed so far plus at most one partial last
-line, which readers drop and count, and which the writer truncates when it reopens the file
-to append. ``close()`` may be called from a SIGTERM/SIGINT handler or a ``finally``, also while
-a flush is under way (it then lets that flush finish the job).
+write; ``write_batch`` also writes each whole block of rows at once, fsync'ed by the same rule).
+After kill -9 the file holds every row flushed so far plus at most one partial last line, which
+readers drop and count, and which the writer truncates when it reopens the file to append.
+``close()`` may be called from a SIGTERM/SIGINT handler or a ``finally``, also while a flush is
+under way (it then lets that flush finish the job).
 """
 
 from __future__ import annotations
@@ -33,7 +39,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import warnings
 from collections.abc import Callable, Iterable
 from datetime import datetime, timezone
 
@@ -42,39 +47,35 @@ import numpy as np
 from imutrack.errors import LogFormatError
 from imutrack.orientation.sample import Sample, SampleBatch
 
-from .merge import measured_rate
+from .columnar import CsvParseError, csv_rows, read_csv_rows
+from .logtable import (
+    ACC,
+    FORMAT,
+    GYR,
+    MAG,
+    METADATA_KEYS,
+    REF,
+    VERSION,
+    columns_for,
+    log_columns,
+    parse_metadata,
+    recording_from_columns,
+)
 from .recording import Recording
-from .table import parse_table, timed
+from .table import parse_table
 
 __all__ = ["FORMAT", "VERSION", "METADATA_LINES", "HEADER_LINE", "CsvLogWriter", "columns_for", "read_imutrack_csv",
            "is_imutrack_csv"]
 
-FORMAT = "imutrack-log"
-VERSION = 1
 _SIGNATURE = f"# format: {FORMAT}/"
-_GYR = ["gyr_x_rad_s", "gyr_y_rad_s", "gyr_z_rad_s"]
-_ACC = ["acc_x_m_s2", "acc_y_m_s2", "acc_z_m_s2"]
-_MAG = ["mag_x_uT", "mag_y_uT", "mag_z_uT"]
-_REF = ["ref_qw", "ref_qx", "ref_qy", "ref_qz"]
-_METADATA_KEYS = ("device", "protocol", "rate_hz", "frame", "start_time", "time_base", "notes")
 #: Lines before the header row, always the same: numpy.loadtxt(path, delimiter=",", skiprows=HEADER_LINE)
 #: reads the numbers of a log without missing readings; genfromtxt(skip_header=METADATA_LINES, names=True) any log.
-METADATA_LINES = 1 + len(_METADATA_KEYS)
+METADATA_LINES = 1 + len(METADATA_KEYS)
 HEADER_LINE = METADATA_LINES + 1
-
-
-def columns_for(sensors: Iterable[str], *, reference: bool = False, time_unit: str = "s") -> list[str]:
-    """Header names for a source delivering ``sensors`` (a subset of "gyr", "acc", "mag")."""
-    sensors = set(sensors)
-    unknown = sensors - {"gyr", "acc", "mag"}
-    if unknown or "gyr" not in sensors:
-        raise ValueError(f"sensors must include 'gyr' and only 'gyr', 'acc', 'mag'; got {sorted(sensors)}")
-    if time_unit not in ("s", "ns"):
-        raise ValueError("time_unit must be 's' or 'ns'")
-    cols = ["t_s" if time_unit == "s" else "t_ns"] + _GYR
-    cols += _ACC if "acc" in sensors else []
-    cols += _MAG if "mag" in sensors else []
-    return cols + (_REF if reference else [])
+#: Rows formatted per block by write_batch (each block is formatted whole, then buffered).
+_BATCH_ROWS = 200_000
+_KNOWN_COLUMNS = frozenset(["t_s", "t_ns", *GYR, *ACC, *MAG, *REF])
+_BOM = b"\xef\xbb\xbf"
 
 
 def _utc_now_iso() -> str:
@@ -139,9 +140,9 @@ class CsvLogWriter:
         flush_rows: int = 1000,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        unknown = set(metadata or {}) - set(_METADATA_KEYS)
+        unknown = set(metadata or {}) - set(METADATA_KEYS)
         if unknown:
-            raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(_METADATA_KEYS)})")
+            raise ValueError(f"unknown metadata keys {sorted(unknown)} (known: {', '.join(METADATA_KEYS)})")
         self.path = os.fspath(path)
         self.columns = columns_for(sensors, reference=reference, time_unit=time_unit)
         self._has_acc = "acc_x_m_s2" in self.columns
@@ -151,15 +152,17 @@ class CsvLogWriter:
         self.flush_interval_s = float(flush_interval_s)
         self.flush_rows = int(flush_rows)
         self._clock = clock
-        # (bytes of the file known to be on disk, rows not yet known to be): one attribute, so a
-        # single assignment updates both and an interruption anywhere leaves them consistent.
-        self._state: tuple[int, list[str]] = (0, [])
+        # (bytes of the file known to be written, blocks not yet known to be): one attribute, so a
+        # single assignment updates both and an interruption anywhere leaves them consistent. A block
+        # is (bytes, rows): whole rows ending in newlines, or the header (0 rows, written whole or not at all).
+        self._state: tuple[int, list[tuple[bytes, int]]] = (0, [])
         self._in_flush = False
         self._close_requested = False
         self.rows_written = 0
         self.rows_rejected = 0
         self.rows_kept = 0
-        self._header_pending = 0  # 1 while the first buffered chunk is the header, not a row
+        self._pending_rows = 0  # rows buffered or written since the last fsync
+        self._unsynced_rows = 0  # rows written (flush(sync=False)) but not yet fsync'ed
         header = ",".join(self.columns) + "\n"
         flags = os.O_RDWR | os.O_CREAT | os.O_APPEND
         try:
@@ -178,9 +181,8 @@ class CsvLogWriter:
                 meta = {"start_time": _utc_now_iso(), "frame": "sensor", "time_base": "source clock, seconds"}
                 meta.update({k: v for k, v in (metadata or {}).items() if v is not None})
                 lines = [f"{_SIGNATURE}{VERSION}\n"]
-                lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in _METADATA_KEYS]
-                self._state[1].append("".join(lines) + header)
-                self._header_pending = 1
+                lines += [f"# {k}: {_one_line(meta.get(k, ''))}\n" for k in METADATA_KEYS]
+                self._state[1].append((("".join(lines) + header).encode(), 0))
                 self.flush()
         except BaseException:
             os.close(fd)
@@ -199,8 +201,7 @@ class CsvLogWriter:
         if found is not None and found + "\n" != header:
             raise ValueError(f"{self.path}: existing columns {found!r} differ from {header.strip()!r}; not appending")
         if found is None:
-            self._state[1].append(header)
-            self._header_pending = 1
+            self._state[1].append((header.encode(), 0))
 
     @property
     def closed(self) -> bool:
@@ -222,19 +223,38 @@ class CsvLogWriter:
         if self._reference:
             parts += _fields(reference, 4)
         rows = self._state[1]
-        rows.append(",".join(parts) + "\n")  # one append: the buffer only ever holds whole rows
+        rows.append(((",".join(parts) + "\n").encode(), 1))  # one append: the buffer only ever holds whole rows
         self.rows_written += 1
-        if len(rows) >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
+        self._pending_rows += 1
+        if self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s:
             self.flush()
 
     def write_batch(self, batch: SampleBatch, reference: np.ndarray | None = None) -> None:
-        """Buffer every row of a batch (reference: (N, 4) or None)."""
-        refs = reference.tolist() if reference is not None else [None] * len(batch)
-        for sample, ref in zip(batch.samples(), refs):
-            self.write(sample, ref)
+        """Buffer every row of a batch (reference: (N, 4) or None), formatted block by block at C speed.
 
-    def flush(self) -> None:
-        """Write the buffered rows and fsync. A call re-entered from a signal handler returns at once.
+        The same rows as ``write`` would write, one by one: rows with a non-finite time or gyro value
+        are counted in ``rows_rejected``; partly non-finite vectors are missing (empty fields)."""
+        if self._fd is None:
+            raise ValueError("write to a closed CsvLogWriter")
+        for start in range(0, len(batch), _BATCH_ROWS):
+            part = batch.slice(start, start + _BATCH_ROWS)
+            ref = None if reference is None else np.asarray(reference)[start : start + _BATCH_ROWS]
+            columns, rejected = log_columns(self.columns, part, ref if self._reference else None)
+            kept = len(part) - rejected
+            self._state[1].append((csv_rows(columns), kept))  # one append of whole rows
+            self.rows_rejected += rejected
+            self.rows_written += kept
+            self._pending_rows += kept
+            # Whole blocks go on to the file at once (a kill -9 then loses none of them); the fsync
+            # follows the flush policy.
+            due = self._pending_rows >= self.flush_rows or self._clock() - self._last_flush >= self.flush_interval_s
+            self.flush(sync=due)
+
+    def flush(self, *, sync: bool = True) -> None:
+        """Write the buffered rows and fsync (``sync=False``: write only, e.g. to pass a bulk write on
+        to the page cache without waiting for the disk). A call re-entered from a signal handler
+        returns at once. A write or fsync that fails (a full disk) raises its OSError after the file
+        is cut back to the last whole row written; those rows count as kept, the rest stay buffered.
 
         How much is already written is taken from the file size, not from os.write's return
         value, so a flush interrupted anywhere (KeyboardInterrupt, SystemExit from a handler)
@@ -244,46 +264,57 @@ class CsvLogWriter:
             return
         self._in_flush = True
         try:
-            base, rows = self._state
-            k = len(rows)
-            data = "".join(rows[:k]).encode()
+            base, blocks = self._state
+            k = len(blocks)
+            data = memoryview(blocks[0][0] if k == 1 else b"".join(block for block, _ in blocks[:k]))
             try:
                 while (done := os.fstat(self._fd).st_size - base) < len(data):
                     os.write(self._fd, data[done:])
-                os.fsync(self._fd)
+                if sync:
+                    os.fsync(self._fd)
             except OSError:  # a full disk: keep the whole rows that made it, and say so
-                self._keep_whole_rows(base, rows[:k])
+                self._keep_whole_rows(base, blocks[:k])
                 raise
-            self._state = (base + len(data), rows[k:])
-            self.rows_kept += k - self._header_pending
-            self._header_pending = 0
-            self._last_flush = self._clock()
+            self._state = (base + len(data), blocks[k:])
+            self._unsynced_rows += sum(rows for _, rows in blocks[:k])
+            if sync:
+                self.rows_kept += self._unsynced_rows
+                self._unsynced_rows = 0
+                self._pending_rows = 0
+                self._last_flush = self._clock()
         finally:
             self._in_flush = False
             if self._close_requested:
                 self._close_requested = False
                 self.close()
 
-    def _keep_whole_rows(self, base: int, rows: list[str]) -> None:
-        """After a failed write: cut the file back to the last whole row written, count those rows
-        as kept and drop them from the buffer (the rest stays buffered for a later flush)."""
+    def _keep_whole_rows(self, base: int, blocks: list[tuple[bytes, int]]) -> None:
+        """After a failed write: cut the file back to the last whole row written, fsync, count those rows
+        (and any written earlier without an fsync) as kept and drop them from the buffer (the rest stays
+        buffered for a later flush)."""
         assert self._fd is not None
         try:
             done = os.fstat(self._fd).st_size - base
-            whole, size = 0, 0
-            for row in rows:
-                length = len(row.encode())
-                if size + length > done:
-                    break
-                whole, size = whole + 1, size + length
+            whole, rows, size = 0, 0, 0  # whole blocks written, rows in them and in a part of the next, bytes
+            rest: list[tuple[bytes, int]] = []
+            for block, count in blocks:
+                if size + len(block) <= done:
+                    whole, rows, size = whole + 1, rows + count, size + len(block)
+                    continue
+                cut = block.rfind(b"\n", 0, done - size) + 1 if count else 0  # a header goes whole
+                if cut:
+                    part = block.count(b"\n", 0, cut)
+                    whole, rows, size = whole + 1, rows + part, size + cut
+                    rest = [(block[cut:], count - part)]
+                break
             os.ftruncate(self._fd, base + size)
             os.fsync(self._fd)
         except OSError:
             return  # the file is as it is; rows_kept stays what is known
-        if whole:
-            self.rows_kept += whole - self._header_pending
-            self._header_pending = 0
-        self._state = (base + size, self._state[1][whole:])
+        self.rows_kept += self._unsynced_rows + rows
+        self._pending_rows -= self._unsynced_rows + rows
+        self._unsynced_rows = 0
+        self._state = (base + size, rest + self._state[1][whole:])
 
     def close(self) -> None:
         """Flush and close; idempotent, safe from a signal handler or finally block."""
@@ -312,131 +343,116 @@ def is_imutrack_csv(head: str) -> bool:
 
 
 def _metadata(lines: list[str], name: str) -> dict:
-    meta: dict = {}
+    raw: dict[str, str] = {}
     for line in lines:
         key, sep, value = line[1:].partition(":")
         if sep:
-            meta[key.strip()] = value.strip()
-    fmt = meta.pop("format", "")
-    if not fmt.startswith(f"{FORMAT}/"):
-        raise LogFormatError(name, f"not an imutrack log (first line must start with '{_SIGNATURE}')", 1)
+            raw[key.strip()] = value
+    return parse_metadata(raw, name)
+
+
+def _whole(name: str) -> bytes:
     try:
-        meta["version"] = int(fmt.split("/", 1)[1])
-    except ValueError:
-        raise LogFormatError(name, f"bad format version in '{fmt}'", 1) from None
-    if meta["version"] > VERSION:
-        raise LogFormatError(name, f"format version {meta['version']} is newer than this reader ({VERSION})", 1)
-    meta = {k: v for k, v in meta.items() if v != ""}
-    meta["notes"] = [meta["notes"]] if "notes" in meta else []
-    if "rate_hz" in meta:
-        try:
-            rate = float(meta["rate_hz"])
-        except ValueError:
-            rate = math.nan
-        if not (math.isfinite(rate) and rate > 0.0):
-            raise LogFormatError(name, f"rate_hz '{meta['rate_hz']}' is not a positive number of Hz")
-        meta["rate_hz"] = rate
-    return meta
+        with open(name, "rb") as f:
+            data = f.read()
+    except OSError as exc:
+        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
+    return data[3:] if data.startswith(_BOM) else data
 
 
-#: Letters of 'nan' and 'inf', which numpy's parser takes but the format forbids. Any other
-#: stray character stops that parser early, which the row count then reveals.
-_FORBIDDEN_LETTERS = ("n", "N", "i", "I")
+def _fast_read(name: str, sort: bool) -> Recording | None:
+    """The log read at C speed, or None to take the careful path (which names any problem).
 
-
-def _fast_rows(text: str) -> tuple[list[str], list[str], np.ndarray] | None:
-    """(metadata lines, header, (N, C) floats) parsed at C speed, or None to take the careful path.
-
-    Only a log as CsvLogWriter writes it, timed in seconds, qualifies (integer t_ns needs
-    exact int64 parsing): the eight metadata lines, the header,
-    rows of plain numbers (empty fields for missing readings) ending in a newline, time
-    never decreasing and gyro finite. Anything else (a partial last row, text, 'nan',
-    unsorted time) goes to parse_table, which names the file and line of the problem.
+    Only a log shaped as CsvLogWriter writes it qualifies: the eight metadata lines, a header of
+    log columns, then rows of plain numbers (empty fields for missing readings; ``nan``/``inf``
+    allowed), ``len(header)`` fields each, no blank or comment lines, time and gyro never empty,
+    time not decreasing unless ``sort``. The parser reads the file itself (memory-mapped) unless its
+    last line is partial or it starts with a byte-order mark.
     """
-    lines = text.split("\n", METADATA_LINES + 1)
-    if len(lines) <= METADATA_LINES + 1 or not text.endswith("\n") or "\r" in text:
-        return None
-    metadata, header, body = lines[:METADATA_LINES], lines[METADATA_LINES].split(","), lines[-1]
-    if header[0] != "t_s" or not all(m.startswith("#") for m in metadata) or any(c in body for c in _FORBIDDEN_LETTERS):
-        return None
-    # Missing readings are empty fields; numpy's parser wants a number in every field.
-    if ",," in body or ",\n" in body:
-        body = body.replace(",,", ",nan,").replace(",,", ",nan,").replace(",\n", ",nan\n")
-    rows_count = body.count("\n")
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", DeprecationWarning)  # older numpy warns where it stops early
-            values = np.fromstring(body.replace("\n", ","), dtype=np.float64, sep=",")
-    except ValueError:  # newer numpy raises there
+        with open(name, "rb") as f:
+            head = f.read(1 << 16)
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(0, size - 1))
+            complete = f.read(1) == b"\n"
+    except OSError as exc:
+        raise LogFormatError(name, f"cannot read ({exc.strerror or exc})") from None
+    source: str | bytes = name
+    data = None
+    if head.startswith(_BOM) or not complete:
+        data = _whole(name)
+        head = data[: 1 << 16]
+    cut = 0
+    for _ in range(HEADER_LINE):
+        cut = head.find(b"\n", cut) + 1
+        if cut == 0:
+            return None
+    try:
+        preamble = head[:cut].decode("utf-8").split("\n")[:HEADER_LINE]
+    except UnicodeDecodeError:
         return None
-    if values.size != rows_count * len(header):  # a row of the wrong length, or text
+    metadata_lines, header = preamble[:METADATA_LINES], preamble[METADATA_LINES].split(",")
+    if (not all(m.startswith("#") for m in metadata_lines) or "\r" in preamble[METADATA_LINES]
+            or not set(header) <= _KNOWN_COLUMNS or len(set(header)) != len(header) or b"\r" in head[cut:]):
         return None
-    rows = values.reshape(rows_count, len(header))
-    if not np.all(np.isfinite(rows[:, :4])) or np.any(np.diff(rows[:, 0]) < 0):
+    skipped = 0
+    if data is not None:
+        if not data.endswith(b"\n"):  # a crash mid-row: drop the partial last line
+            data = data[: data.rfind(b"\n") + 1]
+            skipped = 1
+        source = data
+    meta = _metadata(metadata_lines, name)
+    try:
+        columns, empty = read_csv_rows(source, header, METADATA_LINES, frozenset({"t_ns"}))
+    except CsvParseError:
         return None
-    return metadata, header, rows
+    rows = len(columns[header[0]])
+    if rows == 0 or any(c in empty for c in ("t_s", *GYR)):
+        return None
+    # The parser reads a row with too many fields as an error, one with too few as empty fields at
+    # its end: only then (an empty last field) count separators and lines to tell the two apart.
+    if header[-1] in empty:
+        data = _whole(name) if data is None else data
+        if data.count(b",", cut) != rows * (len(header) - 1) or data.count(b"\n", cut) != rows:
+            return None
+    t = columns.get("t_s")
+    if t is not None and not sort and np.any(np.diff(t[np.isfinite(t)]) < 0):
+        return None
+    literal = {c: ~empty[c] for c in empty}
+    return recording_from_columns(columns, meta, name, sort=sort, fmt="imutrack-csv", literal=literal,
+                                  skipped=skipped)
+
+
+def _careful_read(text: str, name: str, sort: bool) -> Recording:
+    """The log through the line-by-line table parser: any problem raises LogFormatError naming file:line."""
+    table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
+    meta = _metadata(table.metadata_lines, name)
+    header = table.header
+    time_column = "t_s" if "t_s" in header else "t_ns" if "t_ns" in header else None
+    if time_column is None:
+        raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
+    columns, literal = {}, {}
+    for j, c in enumerate(header):
+        if c == "t_ns":
+            columns[c] = table.ints(j)
+        elif c in _KNOWN_COLUMNS:
+            columns[c] = table.floats(j, allow_empty=c not in ("t_s", *GYR), finite=False)
+            literal[c] = table.text(j) != ""
+    return recording_from_columns(columns, meta, name, sort=sort, fmt="imutrack-csv", literal=literal,
+                                  skipped=table.skipped, lines=table.lines)
 
 
 def read_imutrack_csv(path, *, sort: bool = False) -> Recording:
-    """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder)."""
+    """Read an imutrack CSV log. Unsorted time is an error unless ``sort=True`` (stable reorder).
+
+    A non-finite value (``nan``, ``inf``) makes its acc / mag / reference reading missing, or drops
+    its row when it is the time or a gyro value; both are counted (see logtable.py)."""
     name = os.fspath(path)
+    recording = _fast_read(name, sort)
+    if recording is not None:
+        return recording
     try:
-        with open(name, "rb") as f:
-            text = f.read().decode("utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise LogFormatError(name, f"cannot read ({exc})") from None
-    fast = _fast_rows(text)
-    if fast is not None:
-        metadata_lines, header, rows = fast
-        reordered, skipped = False, 0
-
-        def column(j: int, allow_empty: bool) -> np.ndarray:
-            return rows[:, j]
-
-    else:
-        table = parse_table(text, name, metadata_prefix="#", strict_last_line=True)
-        metadata_lines, header, skipped = table.metadata_lines, table.header, table.skipped
-        time_column = "t_s" if "t_s" in header else "t_ns" if "t_ns" in header else None
-        if time_column is None:
-            raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-        table, _ = timed(table, time_column, sort=sort, integer=time_column == "t_ns")
-        reordered = table.reordered
-
-        def column(j: int, allow_empty: bool) -> np.ndarray:
-            return table.ints(j) if header[j] == "t_ns" else table.floats(j, allow_empty=allow_empty)
-
-    meta = _metadata(metadata_lines, name)
-    if "t_s" in header:
-        t = column(header.index("t_s"), False)
-    elif "t_ns" in header:
-        ns = column(header.index("t_ns"), False).astype(np.int64)
-        t = (ns - ns[0]).astype(np.float64) / 1e9 if len(ns) else np.zeros(0)
-        meta["t0_ns"] = int(ns[0]) if len(ns) else None
-    else:
-        raise LogFormatError(name, "missing time column 't_s' or 't_ns'")
-    if reordered:
-        meta["notes"].append("rows reordered by time (sort=True)")
-
-    def group(cols, required=False):
-        present = [c in header for c in cols]
-        if not any(present) and not required:
-            return None
-        missing = [c for c, p in zip(cols, present) if not p]
-        if missing:
-            raise LogFormatError(name, f"missing column(s) {', '.join(missing)}")
-        return np.stack([column(header.index(c), not required) for c in cols], axis=1)
-
-    gyr = group(_GYR, required=True)
-    batch = SampleBatch(t, gyr, group(_ACC), group(_MAG))
-    ref = group(_REF)
-    meta.update(path=name, skipped_rows=skipped, format="imutrack-csv")
-    meta.setdefault("device", "")
-    meta.setdefault("frame", "sensor")
-    meta.setdefault("notes", [])
-    if "rate_hz" not in meta:
-        meta["rate_hz"] = measured_rate(t)
-    if ref is not None:
-        meta.setdefault("reference_frame", "ENU")
-    if skipped:
-        meta["notes"].append(f"dropped {skipped} partial last row")
-    return Recording(batch, ref, None, meta, "imutrack-csv")
+        text = _whole(name).decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(name, f"not UTF-8 text (byte {exc.start})") from None
+    return _careful_read(text, name, sort)

@@ -20,7 +20,7 @@ from fastapi.responses import PlainTextResponse
 
 from imutrack.drivers.source import PushSource
 
-from .deps import PushSourceDep, SettingsDep, require_json
+from .deps import SettingsDep, require_json
 from .errors import ApiError, error_responses
 from .models import PushResultModel
 
@@ -34,6 +34,13 @@ NOTICE_STATUS = 499
 
 def router_for(source: PushSource) -> APIRouter:
     """The push endpoint of ``source``, its request body documented by ``source.body_schema``."""
+
+    async def push(request: Request, settings: SettingsDep) -> dict | PlainTextResponse:
+        """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
+        set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond
+        loopback; a device of a rig also at /devices/NAME/push/sensorlogger)."""
+        return await accept(request, source, settings)
+
     router = APIRouter(tags=["push"])
     router.post(
         "",
@@ -54,9 +61,8 @@ def router_for(source: PushSource) -> APIRouter:
     return router
 
 
-async def push(request: Request, source: PushSourceDep, settings: SettingsDep) -> dict | PlainTextResponse:
-    """Where the device pushes its data (Sensor Logger, source sensorlogger:, at /push/sensorlogger:
-    set the app's push URL to http://THIS_HOST:PORT/push/sensorlogger, with ?token=TOKEN beyond loopback)."""
+async def accept(request: Request, source: PushSource, settings) -> dict | PlainTextResponse:
+    """Read the body (bounded), hand it to ``source.accept`` off the event loop, answer its result."""
     limit = settings.push_max_bytes
     body = bytearray()
     async for chunk in request.stream():

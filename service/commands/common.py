@@ -1,4 +1,4 @@
-"""What the subcommands share: stopping on signals, a clear one-line error, a progress bar."""
+"""What the subcommands share: stopping on signals, warnings on stderr, a progress bar, prefetching."""
 
 from __future__ import annotations
 
@@ -6,8 +6,13 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Iterable, Iterator
+from queue import Full, Queue
+from typing import TypeVar
 
-__all__ = ["Progress", "log_warnings", "stop_on_signals"]
+T = TypeVar("T")
+
+__all__ = ["log_warnings", "prefetched", "progress_bar", "stop_on_signals"]
 
 
 def log_warnings() -> None:
@@ -32,27 +37,51 @@ def stop_on_signals(stop: threading.Event, duration_s: float | None = None) -> N
         timer.start()
 
 
-class Progress:
-    """A one-line progress bar on stderr, drawn only when stderr is a terminal."""
+def progress_bar(total: int, description: str, stream=None):
+    """One tqdm progress bar of ``total`` steps on stderr, drawn only when stderr is a terminal.
 
-    WIDTH = 30
+    tqdm is imported here, when a command that shows progress runs (not at start-up)."""
+    from tqdm import tqdm
 
-    def __init__(self, label: str, total: int, stream=sys.stderr) -> None:
-        self.label = label
-        self.total = max(1, total)
-        self.stream = stream
-        self.enabled = stream.isatty()
-        self._shown = -1
+    stream = sys.stderr if stream is None else stream
+    return tqdm(total=total, desc=description, file=stream, disable=not stream.isatty(), leave=False,
+                bar_format="{desc:<28.28} {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}]")
 
-    def update(self, done: int) -> None:
-        if not self.enabled:
-            return
-        percent = min(100, 100 * done // self.total)
-        if percent == self._shown:
-            return
-        self._shown = percent
-        filled = self.WIDTH * percent // 100
-        self.stream.write(f"\r{self.label:12s} [{'#' * filled}{'.' * (self.WIDTH - filled)}] {percent:3d}%")
-        if percent == 100:
-            self.stream.write("\n")
-        self.stream.flush()
+
+def prefetched(items: Iterable[T], depth: int = 2) -> Iterator[T]:
+    """The items of ``items``, produced in a background thread at most ``depth`` ahead of the consumer.
+
+    For a pipeline whose two stages release the GIL (numpy generating batches, polars formatting them):
+    the stages then overlap on two cores. An exception of the producer is raised to the consumer."""
+    queue: Queue = Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def produce() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        queue.put((item, None), timeout=0.1)
+                        break
+                    except Full:
+                        continue
+                if stop.is_set():
+                    return
+            queue.put((done, None))
+        except BaseException as exc:  # handed to the consumer
+            queue.put((done, exc))
+
+    producer = threading.Thread(target=produce, name="imutrack-prefetch", daemon=True)
+    producer.start()
+    try:
+        while True:
+            item, error = queue.get()
+            if item is done:
+                if error is not None:
+                    raise error
+                return
+            yield item
+    finally:
+        stop.set()
+        producer.join(timeout=1.0)

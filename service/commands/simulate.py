@@ -4,6 +4,7 @@
     imutrack simulate --protocol imutrack > bytes.txt # the same bytes on stdout
     imutrack simulate --output sim.csv --duration 60  # a log with the ground truth, as fast as possible
     imutrack simulate --mqtt 'mqtt://127.0.0.1:1883/lab/+/imu' --devices 4 --rate 200   # devices on a broker
+    imutrack simulate --output sim.parquet            # the same log as Parquet (by the extension)
     imutrack simulate -o distorted.csv --mag-hard-iron 25,-12,8 --mag-soft-iron 1.1,0.05,0,0.05,0.92,0,0,0,1.02 \
         --gyro-bias 0.02,-0.01,0.005                   # a miscalibrated sensor (the truth in the log's notes)
 """
@@ -12,15 +13,16 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 import threading
 
-from imutrack.errors import UsageError
+from imutrack.errors import ImutrackError, UsageError
 from imutrack.simulator.imu import ImuSpec, distortion_note
 from imutrack.simulator.profiles import PROFILES
 from imutrack.simulator.source import SimSource
 
-from .common import log_warnings, stop_on_signals
+from .common import log_warnings, prefetched, stop_on_signals
 
 __all__ = ["add_parser"]
 
@@ -40,7 +42,8 @@ def add_parser(commands) -> None:
                      help="seconds of simulated time (default: until stopped; 60 for --output)")
     target = sim.add_mutually_exclusive_group()
     target.add_argument("--pty", action="store_true", help="create a pseudo-terminal and stream the device onto it")
-    target.add_argument("--output", "-o", metavar="LOG", help="write an imutrack CSV log with the ground truth")
+    target.add_argument("--output", "-o", metavar="LOG",
+                        help="write an imutrack log with the ground truth (CSV, or Parquet for .parquet)")
     target.add_argument("--mqtt", metavar="URL",
                         help="publish on an MQTT broker, one message per sample: mqtt://BROKER[:PORT]/TOPIC "
                         "(a + level in TOPIC: one device per name imu1..imuN, see --devices)")
@@ -118,18 +121,42 @@ def _serial_url(path: str, protocol: str, options: dict, rate_hz: float) -> str:
 
 
 def _write_log(source: SimSource, path: str, duration: float) -> int:
-    from imutrack.drivers.logs import CsvLogWriter
+    import numpy as np
 
-    batch, truth = source.imu.generate(duration)
+    from imutrack.drivers.logs import CsvLogWriter, write_parquet_log
+    from imutrack.orientation.sample import SampleBatch
+
     metadata = {
         "device": "imutrack simulator",
         "rate_hz": source.rate_hz,
         "notes": f"profile={source.profile_name} seed={source.seed}; ref_q* = ground truth, sensor-to-ENU; "
                  + distortion_note(source.imu.spec),
     }
-    with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True) as writer:
-        writer.write_batch(batch, truth.q)
-    print(f"imutrack simulate: wrote {len(batch)} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}",
+    written = 0
+    try:
+        if path.lower().endswith((".parquet", ".pq")):
+            parts = list(source.imu.batches(duration))
+            batches, truths = [p[0] for p in parts], [p[1] for p in parts]
+
+            def joined(name: str):
+                blocks = [getattr(b, name) for b in batches]
+                return np.concatenate(blocks) if blocks and blocks[0] is not None else None
+
+            batch = SampleBatch(joined("t") if batches else np.zeros(0), joined("gyr") if batches else np.zeros((0, 3)),
+                                joined("acc"), joined("mag"))
+            reference = np.concatenate([t.q for t in truths]) if truths else np.zeros((0, 4))
+            written = write_parquet_log(path, batch, reference, metadata)
+        else:
+            # Each batch is written as it comes, fsync'ed once at the end (the file is made in one go).
+            with CsvLogWriter(path, sorted(source.sensors), metadata, reference=True, flush_rows=1 << 62,
+                              flush_interval_s=math.inf) as writer:
+                # The next batch is generated while this one is formatted and buffered.
+                for batch, truth in prefetched(source.imu.batches(duration)):
+                    writer.write_batch(batch, truth.q)
+                written = writer.rows_written
+    except OSError as exc:
+        raise ImutrackError(f"{path}: {exc.strerror or exc}") from None
+    print(f"imutrack simulate: wrote {written} samples ({duration:g} s at {source.rate_hz:g} Hz) to {path}",
           file=sys.stderr)
     return 0
 
@@ -160,6 +187,8 @@ def run(args: argparse.Namespace) -> int:
         source = SimSource(args.profile, rate_hz=args.rate, seed=args.seed, spec=spec, speed=args.speed)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration >= 0.0):
+        raise UsageError(f"--duration must be a finite number of seconds >= 0, got {args.duration:g}")
     if args.output:
         return _write_log(source, args.output, 60.0 if args.duration is None else args.duration)
     if args.mqtt:
@@ -168,7 +197,9 @@ def run(args: argparse.Namespace) -> int:
     from imutrack.simulator.pty import PtyDevice
 
     stop = threading.Event()
-    stop_on_signals(stop, None if args.duration is None else args.duration / args.speed)
+    stop_on_signals(stop)
+    # --duration is simulated time: exactly that many samples, however busy the host is.
+    count = None if args.duration is None else round(args.duration * source.rate_hz)
     options = _options(args.option)
     if not args.pty:
         out = sys.stdout.buffer
@@ -179,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
             return len(data)
 
         try:
-            SimulatedDevice(source, args.protocol, write, **options).run(stop)
+            SimulatedDevice(source, args.protocol, write, **options).run(stop, count)
         except (ValueError, TypeError) as exc:
             raise UsageError(str(exc)) from None
         except BrokenPipeError:
@@ -193,5 +224,5 @@ def run(args: argparse.Namespace) -> int:
         print(f"imutrack simulate: {args.protocol} device at {args.rate:g} Hz on {device.name}", flush=True)
         url = _serial_url(device.name, args.protocol, options, args.rate)
         print(f"  serve it with: imutrack serve --source '{url}'", flush=True)
-        simulated.run(stop)
+        simulated.run(stop, count)
     return 0
