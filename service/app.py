@@ -27,6 +27,7 @@ Every request and WebSocket passes service.guard first (Host, token, origin; COR
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
@@ -41,6 +42,7 @@ from .api.deps import device_path
 from .api.errors import EXCEPTION_HANDLERS, error_responses
 from .api.streams import Streams
 from .devices import Devices
+from .fleet import Fleet
 from .guard import Guard
 from .publish import Publisher
 from .relative import RelativeDocuments
@@ -52,13 +54,17 @@ __all__ = ["create_app"]
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI):
-    devices, publisher = app.state.devices, app.state.publisher
+    devices, publisher, fleets = app.state.devices, app.state.publisher, app.state.fleets
     if publisher is not None:  # first: it sets the will of the broker's connection before anything connects
         publisher.start()
     devices.start()
+    for fleet in fleets:  # after: the devices a fleet finds start as they are added
+        fleet.start()
     try:
         yield
     finally:
+        for fleet in fleets:
+            fleet.stop()
         devices.stop()
         if publisher is not None:
             publisher.stop()
@@ -77,11 +83,13 @@ _PER_DEVICE = (orientation, health, calibration, control)
 
 
 def create_app(devices: Devices | Tracker, settings: Settings | None = None,
-               publisher: Publisher | None = None) -> FastAPI:
+               publisher: Publisher | None = None, fleets: Sequence[Fleet] = ()) -> FastAPI:
     """An app that starts the ``devices`` (or one Tracker, the only device) on startup and stops them on shutdown.
 
-    ``publisher``: a service.publish.Publisher (``--publish``) that watches the tracker; it is
-    started before the tracker and stopped after it, and ``/health`` reports it as ``publish``.
+    ``publisher``: a service.publish.Publisher (``--publish``) that watches the devices; it is
+    started before them and stopped after them, and ``/health`` reports it as ``publish``.
+    ``fleets``: service.fleet.Fleet, each adding the devices it finds to ``devices`` (started after
+    the devices, stopped before them); ``/health`` reports them as ``fleets``.
 
     ``settings``: where it listens, its token and its bounds; default: the ``IMUTRACK_*``
     environment over the defaults. A host beyond loopback without a token is a ConfigError:
@@ -105,6 +113,7 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None,
     app.state.devices = devices
     app.state.relative = RelativeDocuments(devices)
     app.state.publisher = publisher
+    app.state.fleets = tuple(fleets)
     app.state.settings = settings
     app.state.streams = Streams(settings.max_streams)
     changing = {**_GUARDED, **_STATE_CHANGING}

@@ -10,16 +10,23 @@ Every device is a Tracker of its own: its own source thread, buffer, estimator t
 estimator and counters, so one device failing, reconnecting or being slow never holds up
 another. The first device is the one the single-device endpoints (``/orientation``,
 ``/stream``, ...) mean.
+
+Devices may also be found at run time: a fleet source (drivers.source.FleetSource, an MQTT
+topic filter with wildcards; service.fleet) hands each device it finds to ``Devices.add``, which
+starts it if the service runs. A service whose devices are all found so (``growing=True``) has
+none at start: until the first arrives, ``first`` is None.
 """
 
 from __future__ import annotations
 
 import re
+import threading
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
+from imutrack.drivers.source import Source
 from imutrack.errors import ConfigError, ImutrackError
 from imutrack.orientation.fusion import FusionFilter, FusionParams
 
@@ -78,14 +85,23 @@ class DeviceSpec:
     def open(self, settings: Settings, params: FusionParams | None = None) -> Tracker:
         """The device's Tracker (not started): its source opened, its estimator built (its own mode and
         params, else ``settings.mode`` and ``params``); an error names the device and where it was given."""
+        return self.track(self.open_source(), settings, params)
+
+    def open_source(self) -> Source:
+        """The device's source, opened from its URL; an error names the device and where it was given."""
         from imutrack.drivers import open_source
 
         try:
-            source = open_source(self.url)
+            return open_source(self.url)
         except ImutrackError as exc:
             raise type(exc)(f"device {self.name} ({self.origin or self.source}): {exc}") from None
+
+    def track(self, source: Source, settings: Settings, params: FusionParams | None = None,
+              name: str | None = None) -> Tracker:
+        """A Tracker (not started) of ``source`` with this device's estimator settings, named ``name``
+        (default: this device's; a fleet's devices each have their own)."""
         estimator = FusionFilter(self.params or params, mode=self.mode or settings.mode)
-        return Tracker(source, estimator, name=self.name,
+        return Tracker(source, estimator, name=self.name if name is None else name,
                        buffer_capacity=settings.buffer_capacity, stale_after_s=settings.stale_after_s,
                        publish_hz=settings.publish_hz)
 
@@ -100,10 +116,13 @@ class UnknownDeviceError(ImutrackError, LookupError):
 
 
 class Devices:
-    """The running devices of one service, in the order given; the first is the default one."""
+    """The running devices of one service, in the order given (then found); the first is the default one.
 
-    def __init__(self, trackers: Sequence[Tracker]) -> None:
-        if not trackers:
+    ``growing``: devices will be found at run time (``add``), so none at start is no error.
+    """
+
+    def __init__(self, trackers: Sequence[Tracker], *, growing: bool = False) -> None:
+        if not trackers and not growing:
             raise ConfigError("no devices: give --source URL (or NAME=URL), or devices in a --config rig file")
         self._by_name: dict[str, Tracker] = {}
         for tracker in trackers:
@@ -111,8 +130,11 @@ class Devices:
                 raise ConfigError(f"two devices are named {tracker.name!r}: each device needs a name of its own "
                                   "(--source NAME=URL)")
             self._by_name[check_name(tracker.name)] = tracker
-        self.first = trackers[0]
+        self.first: Tracker | None = trackers[0] if trackers else None
         self.names = tuple(self._by_name)
+        self._running = False
+        self._stopped = False
+        self._adding = threading.Lock()  # add() against start() and stop()
 
     @classmethod
     def of(cls, devices: Devices | Tracker) -> Devices:
@@ -132,12 +154,34 @@ class Devices:
     def __len__(self) -> int:
         return len(self._by_name)
 
+    def add(self, tracker: Tracker) -> bool:
+        """Add a device found at run time (any thread), started at once if the devices run; False (not
+        added) for a name already taken or once the devices have stopped. The name must be valid
+        (``check_name``). The mapping is replaced whole, so a reader in another thread sees it
+        before or after, never half-changed."""
+        check_name(tracker.name)
+        with self._adding:
+            if self._stopped or tracker.name in self._by_name:
+                return False
+            self._by_name = {**self._by_name, tracker.name: tracker}
+            self.names = (*self.names, tracker.name)
+            if self.first is None:
+                self.first = tracker
+            if self._running:
+                tracker.start()
+        return True
+
     def start(self) -> None:
-        for tracker in self:
+        with self._adding:  # those added from now on start themselves
+            self._running = True
+            present = list(self)
+        for tracker in present:
             tracker.start()
 
     def stop(self) -> None:
         """Ask every device to stop, then wait for each (so they stop together, not one after another)."""
+        with self._adding:
+            self._running, self._stopped = False, True
         for tracker in self:
             tracker.stop_reading()
         for tracker in self:

@@ -41,7 +41,9 @@ from dataclasses import dataclass, field
 
 from imutrack.drivers.mqtt.broker import CONNECTION_OPTIONS, SCHEMES, broker_of
 from imutrack.drivers.mqtt.bus import Bus, bus_for
+from imutrack.drivers.mqtt.source import MqttDeviceSource, MqttFleet
 from imutrack.drivers.mqtt.topics import TopicFilter, check_topic
+from imutrack.drivers.source import Source
 from imutrack.drivers.url import BOOLEAN, Number, Option, SourceUrl
 
 from .tracker import Tracker
@@ -101,6 +103,7 @@ class Publisher:
         self._period = 1.0 / self.hz
         self._devices: dict[str, _Device] = {}
         self._lock = threading.Lock()
+        self._watching = threading.Lock()  # watch() against watch()
         self._wake = threading.Condition(self._lock)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -112,16 +115,27 @@ class Publisher:
         return self.bus.client_id
 
     def watch(self, name: str, tracker: Tracker) -> None:
-        """Publish device ``name``'s estimates (``tracker``'s states) from now on."""
+        """Publish device ``name``'s estimates (``tracker``'s states) from now on (any thread)."""
         device = _Device(name, tracker, f"{self.prefix}/{name}/orientation", f"{self.prefix}/{name}/status")
         device.listener = lambda: self._changed(device)
-        with self._lock:
-            self._devices = {**self._devices, name: device}
+        # Not under self._lock: a fleet calls this from the MQTT client's network thread, which holds the
+        # client's lock, and a publish holds self._lock while it waits for the client's (a lock-order cycle).
+        with self._watching:
+            self._devices = {**self._devices, name: device}  # replaced whole: readers see before or after
         tracker.add_listener(device.listener)
+        if self._instance_topic:  # started: the instance's list of devices changed
+            self._send_instance("online")
 
     def subscribes_to(self, topic_filter: TopicFilter) -> bool:
         """True when ``topic_filter`` would deliver what this publisher sends (a loop)."""
         return topic_filter.overlaps(f"{self.prefix}/+/orientation") or topic_filter.overlaps(f"{self.prefix}/+/status")
+
+    def would_receive(self, source: Source) -> bool:
+        """True when ``source`` is an MQTT source (one device or a fleet) whose subscription would deliver
+        what this publisher sends (a loop)."""
+        if isinstance(source, (MqttDeviceSource, MqttFleet)):
+            return self.subscribes_to(source.subscription.topic_filter)
+        return False
 
     # -- lifecycle -------------------------------------------------------------------------------
     def start(self) -> None:

@@ -271,9 +271,12 @@ class MqttFleet(FleetSource):
 
     def status(self) -> dict:
         devices = list(self.subscription.devices.values())
+        decoded = [device.decoder.stats() for device in devices]
         return {
             "live": any(device.flow.live() for device in devices) and self.subscription.bus.connected,
             "samples": sum(device.flow.samples for device in devices),
+            **{count: sum(stats[count] for stats in decoded) for count in ("messages", "malformed", "unknown",
+                                                                           "oversized")},
             **self.subscription.stats(),
             "broker": self.subscription.bus.status(),
         }

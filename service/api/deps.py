@@ -25,8 +25,15 @@ __all__ = ["DevicesDep", "RelativeDep", "SettingsDep", "StreamsDep", "TrackerDep
            "require_json"]
 
 
-def find_device(devices: Devices, name: str) -> Tracker:
-    """The device ``name``; ApiError 404 ``unknown_device`` naming the known ones (detail: their names)."""
+def find_device(devices: Devices, name: str | None) -> Tracker:
+    """The device ``name``; ApiError 404 ``unknown_device`` naming the known ones (detail: their names).
+    ``name`` None: the first device; ApiError 503 ``no_device`` while there is none yet (a fleet that
+    has found none, service.fleet)."""
+    if name is None:
+        if devices.first is None:
+            raise ApiError(503, "no_device", "no device yet: the fleet has not heard from one",
+                           {"health": "/health"})
+        return devices.first
     try:
         return devices.get(name)
     except UnknownDeviceError as exc:
@@ -41,8 +48,7 @@ async def device_path(name: str = Path(description="the device's name (GET /devi
 async def get_tracker(request: Request) -> Tracker:
     """The device of the path's ``{name}``, or the first device for a route without one."""
     devices = request.app.state.devices
-    name = request.path_params.get("name")
-    return devices.first if name is None else find_device(devices, name)
+    return find_device(devices, request.path_params.get("name"))
 
 
 async def get_devices(request: Request) -> Devices:

@@ -19,5 +19,6 @@ router = APIRouter(tags=["devices"])
 @router.get("/devices", response_model=DevicesModel)
 async def devices(devices: DevicesDep) -> dict:
     """Per device: its name, source (kind and name), estimator mode, whether it is live, samples integrated
-    and its last error; ``default``: the device of /orientation, /stream, /health, ..."""
-    return {"default": devices.first.name, "devices": devices.summary()}
+    and its last error; ``default``: the device of /orientation, /stream, /health, ... (null while a fleet
+    has found none)."""
+    return {"default": None if devices.first is None else devices.first.name, "devices": devices.summary()}

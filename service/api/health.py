@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from .deps import TrackerDep
+from .deps import find_device
+from .errors import ApiError, error_responses
 from .models import HealthModel
 
 __all__ = ["router"]
@@ -12,12 +13,22 @@ __all__ = ["router"]
 router = APIRouter(tags=["health"])
 
 
-@router.get("/health", response_model=HealthModel, response_model_exclude_unset=True)
-async def health(tracker: TrackerDep, request: Request) -> dict:
+@router.get("/health", response_model=HealthModel, response_model_exclude_unset=True, responses=error_responses({
+    503: "no device yet: every device comes from a fleet, which has found none (error no_device; detail: fleets)"}))
+async def health(request: Request) -> dict:
     """Is the source live; what it says of itself; samples received, integrated and dropped by reason;
-    what ``--publish`` sent to its broker."""
+    what ``--publish`` sent to its broker; each fleet's (broker state, messages, malformed payloads, devices)."""
+    state = request.app.state
+    fleets = [fleet.status() for fleet in state.fleets]
+    try:
+        tracker = find_device(state.devices, request.path_params.get("name"))
+    except ApiError as exc:
+        if exc.error != "no_device":
+            raise
+        raise ApiError(exc.status, exc.error, str(exc), {"fleets": fleets}) from None
     body = tracker.health()
-    publisher = request.app.state.publisher
-    if publisher is not None:
-        body["publish"] = publisher.stats()
+    if state.publisher is not None:
+        body["publish"] = state.publisher.stats()
+    if fleets:
+        body["fleets"] = fleets
     return body

@@ -188,6 +188,10 @@ class HealthModel(_Closed):
     last_sample_age_s: float | None = Field(description="s since the last integrated sample (null: none yet)")
     calibration: CalibrationModel | None = Field(None, description="the calibration in force (null: none)")
     publish: PublishModel | None = Field(None, description="--publish: what goes to the MQTT broker (absent without)")
+    fleets: list[dict] | None = Field(None, description="the fleet sources (an MQTT filter with wildcards), each: "
+                                      "url, live, samples, messages, malformed, unknown, oversized, devices, "
+                                      "partition, outside_partition, too_many_devices, refused_devices, broker "
+                                      "(state, messages_in, messages_out); absent without")
 
 
 class PushResultModel(_Closed):
@@ -217,7 +221,8 @@ class DeviceModel(_Closed):
 class DevicesModel(_Closed):
     """GET /devices."""
 
-    default: str = Field(description="the device the single-device endpoints (/orientation, ...) mean: the first")
+    default: str | None = Field(description="the device the single-device endpoints (/orientation, ...) mean: the "
+                                "first (null: none yet, a fleet has found none)")
     devices: list[DeviceModel]
 
 

@@ -80,7 +80,7 @@ class _Variant(BaseModel):
 async def _hot_orientation(request: Request) -> Response:
     devices = request.app.state.devices
     name = request.path_params.get("name")
-    tracker = devices.first if name is None else find_device(devices, name)
+    tracker = find_device(devices, name)
     if not request.scope["query_string"]:
         return estimate_response(tracker)
     query = request.query_params

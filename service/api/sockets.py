@@ -97,7 +97,7 @@ async def _deny(websocket: WebSocket, exc: ApiError) -> None:
 async def _orientation_socket(websocket: WebSocket, name: str | None, frame: str, continuous: bool) -> None:
     devices = websocket.app.state.devices
     try:
-        tracker = devices.first if name is None else find_device(devices, name)
+        tracker = find_device(devices, name)
     except ApiError as exc:
         await _deny(websocket, exc)
         return

@@ -19,11 +19,11 @@ import signal
 import socket
 import typing
 
-from imutrack.drivers.mqtt.source import MqttDeviceSource
 from imutrack.drivers.source import FleetSource
 from imutrack.errors import ImutrackError, UsageError
 
 from ..devices import Devices, DeviceSpec, parse_source_flag
+from ..fleet import Fleet
 from ..params_file import load_params
 from ..publish import Publisher
 from ..rig import load_rig
@@ -86,16 +86,17 @@ def run(args: argparse.Namespace) -> int:
         settings = settings.model_copy(update={"token": secrets.token_urlsafe(24)})
     params = None if settings.params is None else load_params(settings.params)
     publisher = None if settings.publish is None else Publisher(settings.publish)
-    devices = Devices([spec.open(settings, params) for spec in specs])
-    for tracker in devices:
-        source = tracker.source
-        if isinstance(source, FleetSource):
-            raise UsageError(f"{source.name} names many devices (a topic filter with wildcards); name one topic")
-        if publisher is not None and isinstance(source, MqttDeviceSource) and publisher.subscribes_to(
-                source.subscription.topic_filter):
+    sources = [(spec, spec.open_source()) for spec in specs]
+    for _, source in sources:
+        if publisher is not None and publisher.would_receive(source):
             raise UsageError(f"--source {source.name} would receive what --publish {publisher.url} sends: give "
                              "them topics apart")
-        if publisher is not None:
+    found = [(spec, source) for spec, source in sources if isinstance(source, FleetSource)]
+    devices = Devices([spec.track(source, settings, params) for spec, source in sources
+                       if not isinstance(source, FleetSource)], growing=bool(found))
+    fleets = [Fleet(source, spec, devices, settings, params, publisher) for spec, source in found]
+    if publisher is not None:
+        for tracker in devices:
             publisher.watch(tracker.name, tracker)
     # Bind here, so that --port 0 picks a free port and the real one is printed.
     try:
@@ -103,10 +104,11 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ImutrackError(f"cannot listen on {settings.host}:{settings.port}: {exc.strerror}") from None
     host, port = sock.getsockname()[:2]
-    server = Server(create_app(devices, settings, publisher), settings)
+    server = Server(create_app(devices, settings, publisher, fleets), settings)
     shown = f"[{host}]" if ":" in host else host
     query = "" if settings.token is None else f"?token={settings.token}"
-    served = ", ".join(f"{tracker.name} = {tracker.source.name}" for tracker in devices)
+    served = ", ".join([*(f"{tracker.name} = {tracker.source.name}" for tracker in devices),
+                        *(f"the devices of {fleet.source.name}" for fleet in fleets)])
     print(f"imutrack: serving {served} on http://{shown}:{port}/{query} "
           "(GET /, /orientation, /devices, /relative, /stream, /health, /docs)", flush=True)
     if generated:
