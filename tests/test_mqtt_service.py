@@ -138,8 +138,9 @@ def test_record_from_mqtt(mosquitto, tmp_path):
 
 
 @pytest.mark.parametrize(("args", "problem"), [
-    (["--source", "mqtt://127.0.0.1:1883/lab/+/imu"], "names many devices"),
     (["--source", "mqtt://127.0.0.1:1883/imutrack/default/orientation", "--publish", "mqtt://127.0.0.1:1883/imutrack"],
+     "would receive what --publish"),
+    (["--source", "mqtt://127.0.0.1:1883/+/+/orientation", "--publish", "mqtt://127.0.0.1:1883/imutrack"],
      "would receive what --publish"),
     (["--source", "sim", "--publish", "mqtt://127.0.0.1:1883/"], "the topic prefix must be a topic"),
     (["--source", "sim", "--publish", "http://127.0.0.1/x"], "--publish takes mqtt://"),
