@@ -158,6 +158,11 @@ def percentile(values: list[float], q: float) -> float:
     return ordered[min(len(ordered) - 1, int(q * len(ordered)))]
 
 
+def device_names(url: str) -> list[str]:
+    """The names GET /devices lists."""
+    return sorted(device["name"] for device in get(url + "/devices")["devices"])
+
+
 def device_health(url: str, name: str) -> dict:
     return get(f"{url}/devices/{name}/health")
 
@@ -182,7 +187,7 @@ def one_instance(broker: Mosquitto, devices: int, rate: float, duration: float, 
     published: dict = {}
     warm = 2.0
     sim, thread, _ = run_devices(broker, devices, rate, duration + warm, published)
-    wait_until(lambda: len(get(url + "/devices")) == devices, 30)
+    wait_until(lambda: len(device_names(url)) == devices, 30)
     time.sleep(warm)
     cpu0, wall0 = cpu_seconds(process.pid), time.monotonic()
     thread.join(duration + 60)
@@ -232,9 +237,9 @@ def partitions(broker: Mosquitto, fleet: int, rate: float, duration: float, dire
     stop_devices = threading.Event()
     sim, thread, _ = run_devices(broker, fleet, rate, 10 * duration + 60, None, stop_devices)
     try:
-        wait_until(lambda: len(get(url0 + "/devices")) + len(get(url1 + "/devices")) >= fleet, 60)
+        wait_until(lambda: len(device_names(url0)) + len(device_names(url1)) >= fleet, 60)
         time.sleep(duration)
-        taken = [sorted(d["name"] for d in get(url + "/devices")) for url in (url0, url1)]
+        taken = [device_names(url) for url in (url0, url1)]
         before = {name: device_health(url1, name) for name in taken[1]}
         first.send_signal(signal.SIGKILL)
         first.wait()
@@ -242,7 +247,7 @@ def partitions(broker: Mosquitto, fleet: int, rate: float, duration: float, dire
         time.sleep(duration)
         after = {name: device_health(url1, name) for name in taken[1]}
         elapsed = time.monotonic() - killed_at
-        still = sorted(d["name"] for d in get(url1 + "/devices"))
+        still = device_names(url1)
     finally:
         stop_devices.set()
         thread.join(30)

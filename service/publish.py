@@ -67,8 +67,11 @@ class _Device:
     orientation_topic: str
     status_topic: str
     listener: Callable[[], None] = field(default=lambda: None)
+    lock: threading.Lock = field(default_factory=threading.Lock)  # its estimator's thread against the publisher's
     next_at: float = 0.0  # host time (monotonic, s) from which the next document may go
     pending: bool = False  # an estimate waits for next_at
+    documents: int = 0  # documents published
+    dropped: int = 0  # documents the client refused
     state: str | None = None  # the liveness last published
 
 
@@ -97,14 +100,13 @@ class Publisher:
         self.qos = int(options.get("qos", 0))
         self.retain = bool(options.get("retain", True))
         self.bus: Bus = bus_for(broker)
-        self.documents = 0
         self.statuses = 0
-        self.dropped = 0
+        self.dropped = 0  # statuses the client refused (documents: each device's own count)
         self._period = 1.0 / self.hz
         self._devices: dict[str, _Device] = {}
-        self._lock = threading.Lock()
+        self._lock = threading.Lock()  # the statuses
         self._watching = threading.Lock()  # watch() against watch()
-        self._wake = threading.Condition(self._lock)
+        self._kick = threading.Event()  # a document waits: the publisher thread looks again
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._instance_topic = ""
@@ -118,13 +120,12 @@ class Publisher:
         """Publish device ``name``'s estimates (``tracker``'s states) from now on (any thread)."""
         device = _Device(name, tracker, f"{self.prefix}/{name}/orientation", f"{self.prefix}/{name}/status")
         device.listener = lambda: self._changed(device)
-        # Not under self._lock: a fleet calls this from the MQTT client's network thread, which holds the
-        # client's lock, and a publish holds self._lock while it waits for the client's (a lock-order cycle).
         with self._watching:
             self._devices = {**self._devices, name: device}  # replaced whole: readers see before or after
         tracker.add_listener(device.listener)
         if self._instance_topic:  # started: the instance's list of devices changed
-            self._send_instance("online")
+            with self._lock:
+                self._send_instance("online")
 
     def subscribes_to(self, topic_filter: TopicFilter) -> bool:
         """True when ``topic_filter`` would deliver what this publisher sends (a loop)."""
@@ -151,8 +152,7 @@ class Publisher:
     def stop(self) -> None:
         """Publish every device ``offline`` and the instance ``offline``, then let go of the client."""
         self._stop.set()
-        with self._lock:
-            self._wake.notify()
+        self._kick.set()
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
@@ -169,38 +169,45 @@ class Publisher:
 
     # -- documents -------------------------------------------------------------------------------
     def _changed(self, device: _Device) -> None:
-        """A new estimate of ``device`` (the estimator's thread): out now if due, else marked pending."""
+        """A new estimate of ``device`` (the estimator's thread): out now if due, else marked pending.
+        Only this device's lock is taken: 32 estimators publishing never wait for one another."""
         try:
             now = time.monotonic()
-            with self._lock:
+            with device.lock:
                 if now >= device.next_at:
                     device.next_at = now + self._period
                     device.pending = False
                     self._document(device)
-                elif not device.pending:
-                    device.pending = True
-                    self._wake.notify()
+                    return
+                if device.pending:
+                    return
+                device.pending = True
+            self._kick.set()
         except Exception:  # never expected; must not reach the estimator (it would restart)
-            self.dropped += 1
+            device.dropped += 1
 
     def _document(self, device: _Device) -> None:
-        """Publish the device's latest document (under the lock)."""
+        """Publish the device's latest document (under ``device.lock``)."""
         state = device.tracker.state
         if state is None:
             return
         if self.bus.publish(device.orientation_topic, state.json_bytes, self.qos, self.retain):
-            self.documents += 1
+            device.documents += 1
         else:
-            self.dropped += 1
+            device.dropped += 1
 
     def _run(self) -> None:
         """The waiting documents, when due, and the liveness checks."""
         next_check = time.monotonic()
+        kick = self._kick
         while not self._stop.is_set():
-            with self._lock:
-                now = time.monotonic()
-                wake_at = next_check
-                for device in self._devices.values():
+            kick.clear()  # before looking: a document marked pending from now on sets it again
+            now = time.monotonic()
+            wake_at = next_check
+            for device in self._devices.values():
+                if not device.pending:
+                    continue
+                with device.lock:
                     if not device.pending:
                         continue
                     if device.next_at <= now:
@@ -209,7 +216,7 @@ class Publisher:
                         self._document(device)
                     else:
                         wake_at = min(wake_at, device.next_at)
-                self._wake.wait(max(wake_at - now, 0.0005))
+            kick.wait(max(wake_at - time.monotonic(), 0.0005))
             if time.monotonic() >= next_check:
                 self._check_liveness()
                 next_check = time.monotonic() + self.STATUS_EVERY_S
@@ -254,10 +261,12 @@ class Publisher:
             self._send_instance("online")
             for device in self._devices.values():
                 self._status(device, device.state or ("live" if device.tracker.health()["live"] else "stale"))
-                self._document(device)
+                with device.lock:
+                    self._document(device)
 
     def stats(self) -> dict:
         """GET /health's ``publish``: where, how, and the counts."""
+        devices = list(self._devices.values())
         return {
             "url": self.url,
             "instance": self.instance,
@@ -265,8 +274,8 @@ class Publisher:
             "qos": self.qos,
             "retain": self.retain,
             "devices": sorted(self._devices),
-            "documents": self.documents,
+            "documents": sum(device.documents for device in devices),
             "statuses": self.statuses,
-            "dropped": self.dropped,
+            "dropped": self.dropped + sum(device.dropped for device in devices),
             "broker": self.bus.status(),
         }

@@ -7,12 +7,16 @@ credentials or TLS files are a ConfigError). The client is the Eclipse paho clie
 (``paho-mqtt`` 2.x, MQTT 3.1.1, clean session), the optional extra ``imutrack[mqtt]``.
 
 Threads. A Bus runs from the first ``acquire()`` to the matching last ``release()``, in a
-network thread of its own: it connects, waits for the socket, and reads (so every message
-handler runs in that thread: keep handlers short, they hold up the reading). Publishes come
-from any thread (the estimator's, the publisher's) and are written at once by the caller;
-one lock serialises the client between the network thread and publishers, which is why the
-client's network loop is driven here with ``loop_read`` / ``loop_write`` / ``loop_misc`` and
-not paho's own ``loop_start`` thread.
+network thread of its own, the only one that touches the socket: it connects, waits for the
+socket, reads and writes (so every message handler runs in that thread: keep handlers short,
+they hold up the reading). Publishes come from any thread (the estimators', the publisher's)
+and only queue the packet: paho's client is made for that (its publish and subscribe are
+thread-safe against its network loop, which they wake through ``on_socket_register_write``,
+paho's interface for an external event loop; here a socket pair the network thread also
+waits on). No lock of ours is held around the socket, so a publishing estimator never waits
+for the reading, nor the reading for 32 estimators. The loop is driven here (``loop_read`` /
+``loop_write`` / ``loop_misc``), not by paho's ``loop_start``, so that connecting, backoff
+and the on-connect hooks are ours (``drivers.live.Link``: the same counters as every source).
 
 Connection. Every try is counted by a ``drivers.live.Link``: a broker that is down at start
 is one warning on the ``imutrack.drivers`` logger, then retries with exponential backoff
@@ -34,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import select
+import socket
 import ssl
 import threading
 import time
@@ -73,6 +78,7 @@ class Bus:
     CONNECT_TIMEOUT = 5.0  # s, bound of the TCP connect and TLS handshake
     WAIT_S = 0.05  # s, longest wait for the socket: bounds the reaction to stop and to queued writes
     CLOSE_S = 1.0  # s given to the last writes (and the DISCONNECT) when the bus stops
+    ROUTES_KEPT = 4096  # topics whose matching subscriptions are remembered (more are matched every time)
 
     def __init__(self, broker: Broker, max_in_flight: int = 1000) -> None:
         self._mqtt: Any = require("paho.mqtt.client", "mqtt", PURPOSE)
@@ -87,11 +93,16 @@ class Bus:
         self.refused: str | None = None  # why the broker refuses the connection, while it does
         self.refused_subscriptions: list[str] = []
         self._subscriptions: list[Subscription] = []
+        self._routes: dict[str, tuple[Subscription, ...]] = {}  # topic -> the subscriptions it matches
         self._on_connect: list[Callable[[], None]] = []
         self._will: tuple[str, bytes, int, bool] | None = None
         self._ssl_context = _ssl_context(broker) if broker.tls else None
         self._client: Any = None
-        self._lock = threading.RLock()  # the client: network thread and publishers
+        self._lock = threading.Lock()  # the subscriptions, against the network thread's resubscribing
+        self._counting = threading.Lock()  # the in-flight count and messages_out, from every publisher
+        self._wake_r, self._wake_w = socket.socketpair()  # a publish wakes the network thread's select
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self._users = 0
         self._users_lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -135,6 +146,7 @@ class Bus:
         subscription = Subscription(topic_filter, qos, handler)
         with self._lock:
             self._subscriptions = [*self._subscriptions, subscription]
+            self._routes = {}
             if self._up:
                 self._client.subscribe(topic_filter.text, qos)
         return subscription
@@ -142,22 +154,26 @@ class Bus:
     def unsubscribe(self, subscription: Subscription) -> None:
         with self._lock:
             self._subscriptions = [s for s in self._subscriptions if s is not subscription]
+            self._routes = {}
             still = any(s.topic_filter.text == subscription.topic_filter.text for s in self._subscriptions)
             if self._up and not still:
                 self._client.unsubscribe(subscription.topic_filter.text)
 
     # -- publishing ----------------------------------------------------------------------------
     def publish(self, topic: str, payload: bytes, qos: int = 0, retain: bool = False) -> bool:
-        """Send one message (from any thread); False, counted in ``publish_dropped``, when it is refused."""
-        if not self._up:
-            self.publish_dropped["not_connected"] += 1
-            return False
-        with self._lock:
+        """Queue one message (from any thread; the network thread writes it); False, counted in
+        ``publish_dropped``, when it is refused."""
+        counting = self._counting
+        with counting:
+            if not self._up:
+                self.publish_dropped["not_connected"] += 1
+                return False
             if self._in_flight >= self.max_in_flight:
                 self.publish_dropped["in_flight_full"] += 1
                 return False
             self._in_flight += 1
-            rc = self._client.publish(topic, payload, qos, retain).rc
+        rc = self._client.publish(topic, payload, qos, retain).rc
+        with counting:
             if rc != self._mqtt.MQTT_ERR_SUCCESS:
                 self._in_flight -= 1
                 self.publish_dropped["not_connected" if rc == self._mqtt.MQTT_ERR_NO_CONN else "refused"] += 1
@@ -212,7 +228,13 @@ class Bus:
         client.on_message = self._message
         client.on_publish = self._published
         client.on_subscribe = self._subscribed
+        client.on_socket_register_write = self._wake
         return client
+
+    def _wake(self, client, userdata, sock) -> None:
+        """paho has packets to write (called by the publishing thread): wake the network thread's select."""
+        with contextlib.suppress(BlockingIOError):  # full: the network thread is woken already
+            self._wake_w.send(b"\0")
 
     # -- the network thread --------------------------------------------------------------------
     def _run(self) -> None:
@@ -220,9 +242,9 @@ class Bus:
         while not stop.is_set():
             link.attempt()
             try:
-                with self._lock:
+                with self._counting:
                     self._in_flight = 0
-                    client.connect(self.broker.host, self.broker.port, keepalive=round(self.broker.keepalive))
+                client.connect(self.broker.host, self.broker.port, keepalive=round(self.broker.keepalive))
             except (OSError, ValueError) as exc:  # refused, unreachable, timed out, TLS (ssl.SSLError is an OSError)
                 link.fail(f"cannot connect: {exc}")
                 link.wait(stop)
@@ -238,7 +260,7 @@ class Bus:
 
     def _serve(self) -> str:
         """Read and write until the connection ends or the bus stops; why it ended."""
-        mqtt, client, stop = self._mqtt, self._client, self._stop
+        mqtt, client, stop, wake = self._mqtt, self._client, self._stop, self._wake_r
         success = mqtt.MQTT_ERR_SUCCESS
         while not stop.is_set():
             sock = client.socket()
@@ -247,16 +269,18 @@ class Bus:
             readable = bool(getattr(sock, "pending", lambda: 0)())  # TLS: bytes already decrypted
             if not readable:
                 try:
-                    ready, _, _ = select.select([sock], [sock] if client.want_write() else [], [], self.WAIT_S)
+                    ready, _, _ = select.select([sock, wake], [sock] if client.want_write() else [], [], self.WAIT_S)
                 except (OSError, ValueError) as exc:
                     return f"connection lost: {exc}"
-                readable = bool(ready)
-            with self._lock:
-                rc = client.loop_read() if readable else success
-                if rc == success and client.want_write():
-                    rc = client.loop_write()
-                if rc == success:
-                    rc = client.loop_misc()
+                if wake in ready:
+                    with contextlib.suppress(BlockingIOError):
+                        wake.recv(4096)
+                readable = sock in ready
+            rc = client.loop_read() if readable else success
+            if rc == success and client.want_write():
+                rc = client.loop_write()
+            if rc == success:
+                rc = client.loop_misc()
             if rc != success:
                 return self.refused or f"connection lost: {mqtt.error_string(rc)}"
             if self._fresh:
@@ -271,29 +295,30 @@ class Bus:
     def _close(self) -> None:
         """Disconnect cleanly (the broker then drops the will), after the writes already queued."""
         client = self._client
-        with self._lock:
+        with self._counting:
             self._up = False
-            if client.socket() is not None:
-                client.disconnect()  # written at once unless the socket is full
+        if client.socket() is not None:
+            client.disconnect()  # queued; written here
         deadline = time.monotonic() + self.CLOSE_S
         while client.socket() is not None and client.want_write() and time.monotonic() < deadline:
-            time.sleep(0.005)
-            with self._lock:
-                client.loop_write()
+            client.loop_write()
+            if client.want_write():
+                time.sleep(0.005)
         sock = client.socket()
         if sock is not None:  # the last writes did not go out in time: close without a DISCONNECT
             sock.close()
 
-    # -- paho's callbacks (in the network thread, under the lock) --------------------------------
+    # -- paho's callbacks (in the network thread) ------------------------------------------------
     def _connected(self, client, userdata, flags, reason_code, properties) -> None:
         if reason_code.is_failure:
             self.refused = f"the broker refused the connection: {reason_code}"
             return
         self.refused = None
-        self._up = True
+        with self._lock:  # a subscribe() now either is in the list or sees the connection up
+            self._up = True
+            subscriptions = self._subscriptions
         self._fresh = True
         self.link.up()
-        subscriptions = self._subscriptions
         if subscriptions:
             client.subscribe([(s.topic_filter.text, s.qos) for s in subscriptions])
 
@@ -311,16 +336,22 @@ class Bus:
             self.handler_errors += 1
             return
         payload = message.payload
-        for subscription in self._subscriptions:
-            if subscription.topic_filter.matches(topic):
-                try:
-                    subscription.handler(topic, payload)
-                except Exception:  # never expected: a handler counts its own bad input
-                    self.handler_errors += 1
+        routes = self._routes
+        matched = routes.get(topic)
+        if matched is None:
+            matched = tuple(s for s in self._subscriptions if s.topic_filter.matches(topic))
+            if len(routes) < self.ROUTES_KEPT:
+                routes[topic] = matched
+        for subscription in matched:
+            try:
+                subscription.handler(topic, payload)
+            except Exception:  # never expected: a handler counts its own bad input
+                self.handler_errors += 1
 
     def _published(self, client, userdata, mid, reason_code, properties) -> None:
-        if self._in_flight > 0:
-            self._in_flight -= 1
+        with self._counting:
+            if self._in_flight > 0:
+                self._in_flight -= 1
 
     # -- reporting -----------------------------------------------------------------------------
     @property

@@ -157,6 +157,7 @@ class MqttSubscription:
         PayloadDecoder(**self.decoder_options)  # bad options fail here
         self.url = url
         self.devices: dict[str, MqttDeviceSource] = {}
+        self._by_topic: dict[str, MqttDeviceSource] = {}  # the devices by topic (network thread only)
         self.on_device: OnDevice | None = None
         self.outside_partition = 0
         self.too_many_devices = 0
@@ -193,14 +194,15 @@ class MqttSubscription:
     def _handle(self, topic: str, payload: bytes) -> None:
         """One message (network thread): to its device, made when it is first seen."""
         t_host = time.monotonic()
-        name = self.topic_filter.device_name(topic)
-        if name is None:
-            return
-        device = self.devices.get(name)
+        device = self._by_topic.get(topic)
         if device is None:
-            device = self._new_device(name, topic)
+            name = self.topic_filter.device_name(topic)
+            if name is None:
+                return
+            device = self.devices.get(name) or self._new_device(name, topic)
             if device is None:
                 return
+            self._by_topic[topic] = device  # one topic per device: at most max_devices entries
         device.receive(payload, t_host)
 
     def _new_device(self, name: str, topic: str) -> MqttDeviceSource | None:
