@@ -14,7 +14,10 @@ and only queue the packet: paho's client is made for that (its publish and subsc
 thread-safe against its network loop, which they wake through ``on_socket_register_write``,
 paho's interface for an external event loop; here a socket pair the network thread also
 waits on). No lock of ours is held around the socket, so a publishing estimator never waits
-for the reading, nor the reading for 32 estimators. The loop is driven here (``loop_read`` /
+for the reading, nor the reading for 32 estimators. The client reads ahead (``READ_AHEAD``
+bytes a ``recv``; paho alone asks the socket for a packet's first byte, its length bytes and
+its body one ``recv`` at a time): every ``recv`` lets go of the GIL, and getting it back among
+a fleet's estimator threads costs more than the read. The loop is driven here (``loop_read`` /
 ``loop_write`` / ``loop_misc``), not by paho's ``loop_start``, so that connecting, backoff
 and the on-connect hooks are ours (``drivers.live.Link``: the same counters as every source).
 
@@ -213,8 +216,8 @@ class Bus:
 
     def _make_client(self):
         mqtt = self._mqtt
-        client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id, protocol=mqtt.MQTTv311,
-                             clean_session=True)
+        client = _read_ahead_class(mqtt)(mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id,
+                                         protocol=mqtt.MQTTv311, clean_session=True)
         client.connect_timeout = self.CONNECT_TIMEOUT
         client.max_inflight_messages_set(self.max_in_flight)
         if self.broker.username is not None:
@@ -244,6 +247,7 @@ class Bus:
             try:
                 with self._counting:
                     self._in_flight = 0
+                client.forget_read_ahead()  # of the connection before
                 client.connect(self.broker.host, self.broker.port, keepalive=round(self.broker.keepalive))
             except (OSError, ValueError) as exc:  # refused, unreachable, timed out, TLS (ssl.SSLError is an OSError)
                 link.fail(f"cannot connect: {exc}")
@@ -266,7 +270,8 @@ class Bus:
             sock = client.socket()
             if sock is None:
                 return self.refused or "the broker closed the connection"
-            readable = bool(getattr(sock, "pending", lambda: 0)())  # TLS: bytes already decrypted
+            # read already (by the read-ahead, or TLS bytes decrypted): no need to wait for the socket
+            readable = client.read_ahead > 0 or bool(getattr(sock, "pending", lambda: 0)())
             if not readable:
                 try:
                     ready, _, _ = select.select([sock, wake], [sock] if client.want_write() else [], [], self.WAIT_S)
@@ -378,6 +383,47 @@ class Bus:
             "subscriptions": [s.topic_filter.text for s in self._subscriptions],
             "refused_subscriptions": list(self.refused_subscriptions),
         }
+
+
+_READ_AHEAD_CLASSES: dict[Any, type] = {}
+
+
+def _read_ahead_class(mqtt: Any) -> type:
+    """paho's Client (module ``mqtt``) reading the socket READ_AHEAD bytes a ``recv`` (see the module
+    docstring). It overrides ``Client._sock_recv``, paho 2.x's one place that reads the socket (the
+    version is pinned: >=2.1,<3); what it raises (BlockingIOError, ConnectionError) is paho's own."""
+    known = _READ_AHEAD_CLASSES.get(mqtt)
+    if known is not None:
+        return known
+
+    class ReadAheadClient(mqtt.Client):
+        READ_AHEAD = 65536  # bytes asked of the socket at a time
+
+        def __init__(self, *args, **kwargs) -> None:
+            super().__init__(*args, **kwargs)
+            self._ahead = b""
+            self._ahead_at = 0
+
+        @property
+        def read_ahead(self) -> int:
+            """Bytes read from the socket that paho has not taken yet."""
+            return len(self._ahead) - self._ahead_at
+
+        def forget_read_ahead(self) -> None:
+            self._ahead, self._ahead_at = b"", 0
+
+        def _sock_recv(self, bufsize: int) -> bytes:
+            data, at = self._ahead, self._ahead_at
+            if at >= len(data):
+                data, at = super()._sock_recv(self.READ_AHEAD), 0
+                if not data:  # the broker closed the connection: paho's "connection lost"
+                    return data
+            chunk = data[at:at + bufsize]
+            self._ahead, self._ahead_at = data, at + len(chunk)
+            return chunk
+
+    _READ_AHEAD_CLASSES[mqtt] = ReadAheadClient
+    return ReadAheadClient
 
 
 def _ssl_context(broker: Broker) -> ssl.SSLContext:
