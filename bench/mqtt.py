@@ -110,10 +110,14 @@ class Subscriber:
 
 # -- serve and the devices ------------------------------------------------------------------------
 
+#: More arguments of every ``imutrack serve`` (--serve-arg).
+SERVE_ARGS: list[str] = []
+
+
 def serve(broker: Mosquitto, source_options: str = "", client_id: str = "bench") -> tuple[subprocess.Popen, str]:
     process = subprocess.Popen(
         [IMUTRACK, "serve", "--source", f"mqtt://{broker.address}/lab/+/imu?client_id={client_id}{source_options}",
-         "--publish", f"mqtt://{broker.address}/imutrack", "--port", "0"],
+         "--publish", f"mqtt://{broker.address}/imutrack", "--port", "0", *SERVE_ARGS],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     line = process.stdout.readline()
     match = re.search(r"http://127\.0\.0\.1:\d+", line)
@@ -241,10 +245,12 @@ def partitions(broker: Mosquitto, fleet: int, rate: float, duration: float, dire
         time.sleep(duration)
         taken = [device_names(url) for url in (url0, url1)]
         before = {name: device_health(url1, name) for name in taken[1]}
+        sent_before = sim.published
         first.send_signal(signal.SIGKILL)
         first.wait()
         killed_at = time.monotonic()
         time.sleep(duration)
+        sent_after = sim.published
         after = {name: device_health(url1, name) for name in taken[1]}
         elapsed = time.monotonic() - killed_at
         still = device_names(url1)
@@ -265,7 +271,9 @@ def partitions(broker: Mosquitto, fleet: int, rate: float, duration: float, dire
         "split_vs_even": round(max(len(taken[0]), len(taken[1])) / (fleet / 2), 3),
         "after_kill": {
             "devices_kept": still == taken[1],
-            "samples_per_device_min": min(grown), "expected_per_device": round(rate * elapsed),
+            "samples_per_device_min": min(grown), "samples_per_device_max": max(grown),
+            "published_per_device": round((sent_after - sent_before) / fleet),
+            "nominal_per_device": round(rate * elapsed),
             "dropped": drops,
             "instance_0_dead": any(s.get("kind") == "instance" and s.get("instance") == "bench-part-0"
                                    and s.get("state") == "dead" for s in statuses),
@@ -281,7 +289,10 @@ def main() -> int:
     parser.add_argument("--fleet", type=int, default=64)
     parser.add_argument("--fleet-rate", type=float, default=50.0)
     parser.add_argument("--skip-partitions", action="store_true")
+    parser.add_argument("--serve-arg", action="append", default=[],
+                        help="one more argument of imutrack serve, e.g. --serve-arg=--publish-hz=50 (repeatable)")
     args = parser.parse_args()
+    SERVE_ARGS.extend(args.serve_arg)
     if MISSING:
         raise SystemExit(MISSING)
     with tempfile.TemporaryDirectory() as directory, Mosquitto(Path(directory)) as broker:
