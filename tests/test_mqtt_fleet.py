@@ -196,3 +196,42 @@ def test_devices_found_at_run_time_start_once_and_never_after_the_stop():
     assert after.health()["samples"]["received"] == 0
     with pytest.raises(Exception, match="no devices"):
         Devices([])
+
+
+def test_the_page_lists_devices_found_after_it_loaded():
+    """A fleet's devices join while the page is open (service.fleet adds them with Devices.add): the
+    page says there is none yet, then lists each, and its 3D view follows the first found."""
+    from imutrack.orientation.fusion import FusionFilter
+    from imutrack.service.app import create_app
+    from imutrack.service.devices import Devices
+    from imutrack.service.tracker import Tracker
+    from imutrack.simulator.imu import ImuSpec
+    from imutrack.simulator.profiles import Static
+    from imutrack.simulator.source import SimSource
+    from support.browser import CHROMIUM, Browser
+    from support.serving import running_server
+
+    if CHROMIUM is None:
+        pytest.skip("chromium is not installed (apt-get install chromium)")
+    q_knee = quat.from_euler_zyx([0.5, 0.1, -0.2])
+
+    def found(name):
+        return Tracker(SimSource(Static(q_knee), rate_hz=200.0, spec=ImuSpec.ideal(), speed=4.0), FusionFilter(),
+                       name=name)
+
+    devices = Devices([], growing=True)
+    with running_server(create_app(devices)) as url, Browser(url + "/") as browser:
+        wait_for(lambda: browser.evaluate("window.imutrack && window.imutrack.health !== null && "
+                                          "document.getElementById('status').textContent.startsWith('no device yet')"),
+                 "the page saying there is no device yet")
+        assert browser.evaluate("window.imutrack.health.error") == "no_device"
+        assert devices.add(found("knee"))
+        wait_for(lambda: browser.evaluate("window.imutrack.names.join() === 'knee' && window.imutrack.doc !== null"
+                                          " && window.imutrack.doc.t > 3"), "the device found, in the 3D view")
+        assert devices.add(found("hip"))
+        wait_for(lambda: browser.evaluate("window.imutrack.names.join() === 'knee,hip'"
+                                          " && window.imutrack.devices.hip !== undefined"), "the second, listed")
+        doc = browser.evaluate("window.imutrack.doc")
+        assert doc["device"] == "knee"
+        assert math.degrees(quat.angle_between([doc["quaternion"][c] for c in "wxyz"], q_knee)) < 1.0
+        assert browser.evaluate("document.getElementById('status').textContent") == "live"
