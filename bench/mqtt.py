@@ -187,25 +187,27 @@ def one_instance(broker: Mosquitto, devices: int, rate: float, duration: float, 
     names = [f"imu{k + 1}" for k in range(devices)]
     raw = [f"lab/{name}/imu" for name in names[:4]]
     process, url = serve(broker)
-    sub = Subscriber(broker.port, [*raw, "imutrack/+/orientation"], directory)
-    published: dict = {}
-    warm = 2.0
-    sim, thread, _ = run_devices(broker, devices, rate, duration + warm, published)
-    wait_until(lambda: len(device_names(url)) == devices, 30)
-    time.sleep(warm)
-    cpu0, wall0 = cpu_seconds(process.pid), time.monotonic()
-    thread.join(duration + 60)
-    cpu = (cpu_seconds(process.pid) - cpu0) / (time.monotonic() - wall0)
-    per_device = sim.published // devices
+    try:
+        sub = Subscriber(broker.port, [*raw, "imutrack/+/orientation"], directory)
+        published: dict = {}
+        warm = 2.0
+        sim, thread, _ = run_devices(broker, devices, rate, duration + warm, published)
+        wait_until(lambda: len(device_names(url)) == devices, 30)
+        time.sleep(warm)
+        cpu0, wall0 = cpu_seconds(process.pid), time.monotonic()
+        thread.join(duration + 60)
+        cpu = (cpu_seconds(process.pid) - cpu0) / (time.monotonic() - wall0)
+        per_device = sim.published // devices
 
-    def drained():
-        healths = [device_health(url, name) for name in names]
-        return healths if all(h["samples"]["integrated"] >= per_device for h in healths) else None
+        def drained():
+            healths = [device_health(url, name) for name in names]
+            return healths if all(h["samples"]["integrated"] >= per_device for h in healths) else None
 
-    healths = wait_until(drained, 30) or [device_health(url, name) for name in names]
-    time.sleep(0.5)
-    results = sub.results()
-    stop(process)
+        healths = wait_until(drained, 30) or [device_health(url, name) for name in names]
+        time.sleep(0.5)
+        results = sub.results()
+    finally:
+        stop(process)
 
     index = {name: k for k, name in enumerate(names)}
     bare, path = [], []
