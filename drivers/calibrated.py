@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import threading
 
+from imutrack.errors import UsageError
 from imutrack.orientation.calibration import Calibration
 
-from .source import PushSource, Sink, Source
+from .source import FleetSource, PushSource, Sink, Source
 
 __all__ = ["CalibratedSource", "CalibratedPushSource", "calibrated"]
 
@@ -67,7 +68,11 @@ class CalibratedPushSource(CalibratedSource, PushSource):
 
 
 def calibrated(source: Source, calibration: Calibration) -> CalibratedSource:
-    """``source`` with ``calibration`` applied to every sample it delivers."""
+    """``source`` with ``calibration`` applied to every sample it delivers (UsageError for a fleet: its
+    devices are different sensors, each with a calibration of its own)."""
+    if isinstance(source, FleetSource):
+        raise UsageError(f"{source.name} is a fleet of devices: one calibration= cannot fit them all; name each "
+                         "device's topic with its own calibration")
     if isinstance(source, PushSource):
         return CalibratedPushSource(source, calibration)
     return CalibratedSource(source, calibration)

@@ -235,3 +235,14 @@ def test_the_page_lists_devices_found_after_it_loaded():
         assert doc["device"] == "knee"
         assert math.degrees(quat.angle_between([doc["quaternion"][c] for c in "wxyz"], q_knee)) < 1.0
         assert browser.evaluate("document.getElementById('status').textContent") == "live"
+
+
+def test_one_calibration_for_a_whole_fleet_is_refused(tmp_path):
+    from support import run_imutrack
+
+    calibration = tmp_path / "cal.toml"
+    calibration.write_text('format = "imutrack-calibration/1"\ndevice = "x"\ndate = "2026-12-12T08:00:00Z"\n\n'
+                           "[gyro]\nbias_rad_s = [0.02, -0.01, 0.005]\n")
+    status, _, err = run_imutrack("serve", "--source", f"mqtt://127.0.0.1:1883/lab/+/imu?calibration={calibration}",
+                                  "--port", 0, timeout=60)
+    assert status == 2 and "is a fleet of devices: one calibration= cannot fit them all" in err, err
