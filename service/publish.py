@@ -10,8 +10,10 @@ Topics (PREFIX: the URL's topic; DEVICE: a device's name; INSTANCE: this service
 
 A document goes out when the device's estimate changes, at most ``hz`` a second per device
 (default 30): an estimate due is published at once, in the estimator's thread (no added
-wait); one that comes sooner waits in a publisher thread until its device is due again, and
-replaces any estimate waiting before it (only the latest is ever sent). ``qos`` (0, 1, 2;
+wait). One that comes sooner is marked waiting: the first estimate once the device is due
+again goes out at once (so a streaming device's documents are as fresh as its estimates),
+and if none comes (the device stopped), the publisher thread sends the latest
+``LAST_WAIT_S`` after it was due. Only the latest estimate is ever sent. ``qos`` (0, 1, 2;
 default 0) and ``retain`` (default true: a consumer that subscribes later gets the last
 value at once) apply to documents.
 
@@ -79,6 +81,7 @@ class Publisher:
     """Publishes the documents and liveness of the devices it ``watch``es; see the module docstring."""
 
     STATUS_EVERY_S = 0.5  # s between liveness checks
+    LAST_WAIT_S = 0.02  # s after a device is due that its waiting estimate is sent if no newer one came
     DRAIN_S = 1.0  # s given to the last statuses to leave when the publisher stops
 
     def __init__(self, url: str) -> None:
@@ -174,7 +177,7 @@ class Publisher:
         try:
             now = time.monotonic()
             with device.lock:
-                if now >= device.next_at:
+                if now >= device.next_at:  # due (a waiting estimate is replaced by this one)
                     device.next_at = now + self._period
                     device.pending = False
                     self._document(device)
@@ -210,12 +213,12 @@ class Publisher:
                 with device.lock:
                     if not device.pending:
                         continue
-                    if device.next_at <= now:
+                    if device.next_at + self.LAST_WAIT_S <= now:
                         device.pending = False
                         device.next_at = now + self._period
                         self._document(device)
                     else:
-                        wake_at = min(wake_at, device.next_at)
+                        wake_at = min(wake_at, device.next_at + self.LAST_WAIT_S)
             kick.wait(max(wake_at - time.monotonic(), 0.0005))
             if time.monotonic() >= next_check:
                 self._check_liveness()

@@ -17,7 +17,12 @@ waits on). No lock of ours is held around the socket, so a publishing estimator 
 for the reading, nor the reading for 32 estimators. The client reads ahead (``READ_AHEAD``
 bytes a ``recv``; paho alone asks the socket for a packet's first byte, its length bytes and
 its body one ``recv`` at a time): every ``recv`` lets go of the GIL, and getting it back among
-a fleet's estimator threads costs more than the read. The loop is driven here (``loop_read`` /
+a fleet's estimator threads costs more than the read. After each read the socket is told
+to acknowledge at once (TCP_QUICKACK, on Linux): a broker that sends with Nagle's algorithm
+(mosquitto does unless ``set_tcp_nodelay true``) holds each message until the last one is
+acknowledged, and a client that also publishes would otherwise delay its acknowledgements
+(up to 40 ms) to ride on its next publish: the messages then came in bursts, one per
+document published (measured: 33 ms apart at ``hz=30``). The loop is driven here (``loop_read`` /
 ``loop_write`` / ``loop_misc``), not by paho's ``loop_start``, so that connecting, backoff
 and the on-connect hooks are ours (``drivers.live.Link``: the same counters as every source).
 
@@ -386,6 +391,8 @@ class Bus:
 
 
 _READ_AHEAD_CLASSES: dict[Any, type] = {}
+#: Linux's TCP_QUICKACK (None elsewhere): acknowledge what was read at once (see the module docstring).
+_QUICKACK: int | None = getattr(socket, "TCP_QUICKACK", None)
 
 
 def _read_ahead_class(mqtt: Any) -> type:
@@ -418,6 +425,9 @@ def _read_ahead_class(mqtt: Any) -> type:
                 data, at = super()._sock_recv(self.READ_AHEAD), 0
                 if not data:  # the broker closed the connection: paho's "connection lost"
                     return data
+                if _QUICKACK is not None:
+                    with contextlib.suppress(OSError, AttributeError):
+                        self._sock.setsockopt(socket.IPPROTO_TCP, _QUICKACK, 1)
             chunk = data[at:at + bufsize]
             self._ahead, self._ahead_at = data, at + len(chunk)
             return chunk
