@@ -79,7 +79,8 @@ def test_simulated_device_through_mosquitto_and_serve_to_a_plain_subscriber(mosq
     source, published = health["source"], health["publish"]
     assert source["kind"] == "mqtt" and source["malformed"] == 0 and source["drops"] == 0
     assert source["broker"]["state"] == "connected" and source["broker"]["messages_in"] >= 600
-    assert math.isclose(source["rate_hz"], 200.0, rel_tol=0.1)
+    # The rate on the device's clock (the time between samples), not the arrival rate on a busy host.
+    assert math.isclose(served["rate_hz"], 200.0, rel_tol=0.01)
     assert published["instance"] == "imutrack-e2e" and published["devices"] == ["default"]
     assert published["documents"] >= len(settled) and published["dropped"] == 0
     assert published["broker"] is not None and published["broker"]["client_id"] == "imutrack-e2e"
