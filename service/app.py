@@ -6,7 +6,7 @@
                        ?frame=ENU|NED|NWU the earth frame, ?continuous=true a continuous quaternion sign
     GET /stream        the estimate as a live Server-Sent Events stream (?hz=30 caps the rate)
     WS  /ws            the estimate as a WebSocket: every document as it is rendered (api.sockets)
-    GET /health        liveness, source status, sample and drop counters
+    GET /health        liveness, source status, sample and drop counters (and --publish's, as publish)
     GET /calibration   the calibration in force and the magnetometer's coverage of the sphere (points)
     POST /reset        restart the estimator (it re-initialises from the next samples)
     POST /tare         ?kind=heading: the current heading becomes zero;
@@ -32,6 +32,7 @@ Every request and WebSocket passes service.guard first (Host, token, origin; COR
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from contextlib import asynccontextmanager
 
 from fastapi import Depends, FastAPI
@@ -46,7 +47,9 @@ from .api.deps import device_path
 from .api.errors import EXCEPTION_HANDLERS, error_responses
 from .api.streams import Streams
 from .devices import Devices
+from .fleet import Fleet
 from .guard import Guard
+from .publish import Publisher
 from .relative import RelativeDocuments
 from .settings import Settings
 from .tracker import Tracker
@@ -56,12 +59,20 @@ __all__ = ["create_app"]
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI):
-    devices = app.state.devices
+    devices, publisher, fleets = app.state.devices, app.state.publisher, app.state.fleets
+    if publisher is not None:  # first: it sets the will of the broker's connection before anything connects
+        publisher.start()
     devices.start()
+    for fleet in fleets:  # after: the devices a fleet finds start as they are added
+        fleet.start()
     try:
         yield
     finally:
+        for fleet in fleets:
+            fleet.stop()
         devices.stop()
+        if publisher is not None:
+            publisher.stop()
 
 
 #: Responses the guard may give any route, and those it gives state-changing routes besides.
@@ -76,8 +87,14 @@ _UNKNOWN_DEVICE = error_responses({404: "no device of that name (error unknown_d
 _PER_DEVICE = (orientation, health, calibration, control, history, replay)
 
 
-def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> FastAPI:
+def create_app(devices: Devices | Tracker, settings: Settings | None = None,
+               publisher: Publisher | None = None, fleets: Sequence[Fleet] = ()) -> FastAPI:
     """An app that starts the ``devices`` (or one Tracker, the only device) on startup and stops them on shutdown.
+
+    ``publisher``: a service.publish.Publisher (``--publish``) that watches the devices; it is
+    started before them and stopped after them, and ``/health`` reports it as ``publish``.
+    ``fleets``: service.fleet.Fleet, each adding the devices it finds to ``devices`` (started after
+    the devices, stopped before them); ``/health`` reports them as ``fleets``.
 
     ``settings``: where it listens, its token and its bounds; default: the ``IMUTRACK_*``
     environment over the defaults. A host beyond loopback without a token is a ConfigError:
@@ -100,6 +117,8 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
     devices = Devices.of(devices)
     app.state.devices = devices
     app.state.relative = RelativeDocuments(devices)
+    app.state.publisher = publisher
+    app.state.fleets = tuple(fleets)
     app.state.settings = settings
     app.state.streams = Streams(settings.max_streams)
     changing = {**_GUARDED, **_STATE_CHANGING}

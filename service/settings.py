@@ -43,6 +43,8 @@ class Settings(BaseSettings):
                        "auto: from the sensors the source has")
     params: Path | None = Field(None, description="estimator parameters: a JSON or TOML file of FusionParams names "
                                 "and values (none: the documented set)")
+    publish: str | None = Field(None, description="an MQTT broker to publish each device's orientation and status on: "
+                                "mqtt://BROKER[:PORT]/PREFIX?hz=30&qos=0&retain=true (README: MQTT; none: off)")
     publish_hz: float = Field(250.0, gt=0.0, le=1000.0,
                               description="Hz, the most estimates a second each device publishes (the samples "
                               "that arrive in between are stepped together, each at its own dt)")
