@@ -7,7 +7,10 @@ adds nothing), in a preallocated ring of ``capacity`` points. ``refresh`` (at mo
 ``interval_s``, called by the tracker after an estimator update, never by a request) fits an
 ellipsoid to the points and renders the document that ``GET /calibration`` serves: the points,
 the coverage of the equal-area direction bins, the residual and field strength of the fit, or
-why there is no fit yet.
+why there is no fit yet. The fit costs tens of milliseconds (up to ~140 ms for 1500 points), so
+it runs only while someone reads the document: ``GET /calibration`` calls ``want`` and the
+refreshes go on for ``wanted_s`` after the last read (the page reads it every second); a
+service nobody asks spends nothing on it, however many devices it tracks.
 """
 
 from __future__ import annotations
@@ -29,10 +32,13 @@ _QUICK = MagFitLimits(min_samples=30, min_coverage=0.0, max_condition=math.inf, 
 class FieldCoverage:
     """Magnetometer readings spread over the sphere (bounded) and the last rendered coverage document."""
 
-    def __init__(self, capacity: int = 1500, spacing_uT: float = 2.0, interval_s: float = 1.0) -> None:
+    def __init__(self, capacity: int = 1500, spacing_uT: float = 2.0, interval_s: float = 1.0,
+                 wanted_s: float = 10.0) -> None:
         self.capacity = capacity
         self.spacing2 = spacing_uT * spacing_uT
         self.interval_s = interval_s
+        self.wanted_s = wanted_s
+        self._wanted_until = -math.inf  # time.monotonic() s: refresh until then
         self._points = np.zeros((capacity, 3))
         self._count = 0  # points kept so far (the ring holds the last ``capacity``)
         self._last = (math.inf, math.inf, math.inf)
@@ -56,10 +62,14 @@ class FieldCoverage:
         row[0], row[1], row[2] = x, y, z
         self._count += 1
 
+    def want(self) -> None:
+        """The document is being read: keep it fresh for the next ``wanted_s`` seconds."""
+        self._wanted_until = time.monotonic() + self.wanted_s
+
     def refresh(self) -> None:
-        """Re-render the document if ``interval_s`` has passed and points were added."""
+        """Re-render the document if it is wanted, ``interval_s`` has passed and points were added."""
         now = time.monotonic()
-        if now - self._refreshed < self.interval_s or self._count == self._kept_at_refresh:
+        if now > self._wanted_until or now - self._refreshed < self.interval_s or self._count == self._kept_at_refresh:
             return
         self._refreshed = now
         self._kept_at_refresh = self._count

@@ -1,7 +1,9 @@
 """GET /calibration: the calibration in force and the magnetometer readings' coverage of the sphere.
 
 The coverage document is rendered by the tracker (service.coverage) at most once a second
-after an estimator update; a request only reads it. The live page draws its points as a
+after an estimator update, while it is being read: a request reads the last one rendered and
+keeps the refreshes going for the next ten seconds (the first read after a pause may see an
+older document; the next, a second later, a fresh one). The live page draws its points as a
 rotating cloud: a calibrated magnetometer's points lie on a sphere about the origin, an
 uncalibrated one's on an ellipsoid off it; the fraction of the sphere covered tells whether
 a calibration from these readings would be trustworthy (``imutrack calibrate``).
@@ -26,4 +28,5 @@ async def calibration(tracker: TrackerDep) -> dict:
     direction bins, by an ellipsoid fit to the points), "residual_rms_uT", "field_uT",
     "centre_uT", "problem" (why there is no fit yet)}}."""
     status = tracker.source.status()
+    tracker.coverage.want()
     return {"calibration": status.get("calibration"), "coverage": tracker.coverage.document}
