@@ -3,7 +3,8 @@
 ``Link``: the connection (a serial port, a WebSocket, an HTTP peer). The source calls
 ``attempt()`` before each try to connect, then ``up()`` when it worked (True when that is a
 reconnect after a loss) or ``fail(error)`` when it did not; ``fail`` while connected (the
-device went away) counts the link as lost. ``wait(stop)`` sleeps the reconnect backoff:
+device went away) counts the link as lost. ``wait(stop)`` sleeps the reconnect backoff
+(``next_delay()`` only says how long, for a polled source that sleeps in no thread of its own):
 exponential from ``backoff_min`` to ``backoff_max`` seconds (``at_least`` longer, for a
 device that refused on purpose), reset when the link proves itself. A link is proven by
 ``up()`` itself, or, for a peer that may accept a connection and close it at once (a
@@ -53,8 +54,14 @@ class Backoff:
     def wait(self, stop: threading.Event, at_least: float = 0.0) -> None:
         """Wait the current delay, or ``at_least`` s if longer (returns early when ``stop`` is
         set), then double the delay (up to ``high``)."""
-        stop.wait(max(self.delay, at_least))
+        stop.wait(self.next_delay(at_least))
+
+    def next_delay(self, at_least: float = 0.0) -> float:
+        """The wait before the next attempt, s: the current delay, or ``at_least`` if longer; the
+        delay doubles (up to ``high``). For a source that does not wait itself (a polled one)."""
+        delay = max(self.delay, at_least)
         self.delay = min(2.0 * self.delay, self.high)
+        return delay
 
 
 class Link:
@@ -116,6 +123,10 @@ class Link:
         """Wait before the next try: the backoff, or ``at_least`` s if longer (returns early
         when ``stop`` is set)."""
         self._backoff.wait(stop, at_least)
+
+    def next_delay(self, at_least: float = 0.0) -> float:
+        """The wait before the next try, s, as ``wait`` would wait (for a source that does not wait itself)."""
+        return self._backoff.next_delay(at_least)
 
     def stats(self) -> dict:
         return {

@@ -9,18 +9,20 @@ port in its ``run`` thread:
   imutrack, or another program that locks, cannot read the same port). Linux may
   still pulse DTR when the device node is opened; the text protocols skip boot
   noise for that reason.
-* Reading: ``read(n)`` with a ``READ_TIMEOUT`` bound, n = the bytes waiting (at least
-  1, at most ``READ_SIZE``), so a call returns as soon as data is there and never
-  blocks longer than the timeout; ``run`` returns within about that time after
-  ``stop`` is set. Reads are at least ``READ_INTERVAL`` apart: a device that sends
-  faster (a 1 kHz IMU: a line a millisecond) is read a few lines at a time, one
-  wake-up and one parse for them all, at the cost of at most that much latency.
+* Reading: the source is a ``PolledSource``: it never blocks and has no thread of its
+  own. A ``drivers.poller.Poller`` waits for its port (and every other port of the
+  process) to be readable, and ``poll`` reads what is there (at most ``READ_SIZE``
+  bytes, non-blocking). Reads are at least ``READ_INTERVAL`` apart: a device that sends
+  faster (a 1 kHz IMU: a line a millisecond) is read a few lines at a time, one wake-up
+  and one parse for them all, at the cost of at most that much latency. ``run`` drives
+  the source alone with a poller of its own, and returns within ``Poller.MAX_WAIT_S``
+  after ``stop`` is set.
 * Time: samples of protocols with a device clock keep it; the others get host
   arrival times smoothed by ``drivers.timestamps.HostClock``. Either way the times
   pass through a ``TimeGuard``, so the sink never sees a repeated, backward or huge
   step.
-* Unplug: a ``SerialException``/``OSError`` from the port (a USB unplug, a closed
-  pty) closes it, status becomes disconnected, and it is reopened with exponential
+* Unplug: an ``OSError`` from the port, or a port readable with nothing to read (a USB
+  unplug, a closed pty) closes it, status becomes disconnected, and it is reopened with exponential
   backoff from ``BACKOFF_MIN`` to ``BACKOFF_MAX`` seconds, on the same path (use a
   ``/dev/serial/by-id/...`` name: it survives re-enumeration). After a reopen the
   parser drops its partial record and the time guard rebases.
@@ -34,8 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
-import threading
-import time
+import os
 from collections.abc import Callable
 
 import serial
@@ -45,7 +46,7 @@ from imutrack.orientation.sample import Sample
 
 from .live import Link, SampleFlow, live_status
 from .protocols import PROTOCOLS, make_parser
-from .source import Sink, Source
+from .source import PolledSource, PollWait, Sink
 from .timestamps import HostClock, TimeGuard
 from .url import TEXT, Choice, Number, Option, SourceUrl
 
@@ -84,13 +85,14 @@ def _describe_open_error(path: str, exc: Exception) -> str:
     return f"cannot open {path}: {text}"
 
 
-class SerialSource(Source):
+class SerialSource(PolledSource):
     """Samples from an IMU on a serial port; see the module docstring."""
 
     kind = "serial"
-    READ_TIMEOUT = 0.1  # s, bound of one read call
+    READ_TIMEOUT = 0.1  # s, the bound of a blocking read of the open port (the source itself never blocks)
     READ_SIZE = 4096  # bytes, most read at once
-    READ_INTERVAL = 0.004  # s, the shortest time between two reads (bytes arriving sooner wait for the next)
+    READ_INTERVAL = PolledSource.POLL_INTERVAL  # s, the shortest time between two reads (bytes arriving sooner
+    # wait for the next)
     BACKOFF_MIN = 0.1  # s, first wait before reopening
     BACKOFF_MAX = 2.0  # s, longest wait between reopen attempts
     LIVE_WINDOW = 2.0  # s without a sample after which the source is not live
@@ -111,6 +113,8 @@ class SerialSource(Source):
         self._clock = HostClock(rate_hz)
         self._guard = TimeGuard(nominal_period=None if rate_hz is None else 1.0 / rate_hz)
         self._port: serial.Serial | None = None
+        self._fd: int | None = None  # the open port's file descriptor
+        self._retry_at = 0.0  # s, time.monotonic: the next try to open the port
         self.link = Link(self.BACKOFF_MIN, self.BACKOFF_MAX, name=self.name)
         self.flow = SampleFlow(self.LIVE_WINDOW)
         self._last_bytes_at: float | None = None
@@ -130,28 +134,37 @@ class SerialSource(Source):
     def nominal_rate_hz(self) -> float | None:
         return self._rate_hz
 
-    def run(self, sink: Sink, stop: threading.Event) -> None:
+    def poll(self, sink: Sink, now: float) -> PollWait:
+        fd = self._fd
+        if fd is None:
+            if now < self._retry_at:
+                return None, self._retry_at
+            fd = self._open()
+            if fd is None:
+                self._retry_at = now + self.link.next_delay()
+                return None, self._retry_at
+            return fd, None
         try:
-            while not stop.is_set():
-                port = self._port if self._port is not None else self._open()
-                if port is None:
-                    self.link.wait(stop)
-                    continue
-                try:
-                    data = port.read(min(max(port.in_waiting, 1), self.READ_SIZE))
-                except (serial.SerialException, OSError) as exc:
-                    self._lose(exc)
-                    continue
-                if data:
-                    read_at = time.monotonic()
-                    if self.raw_sink is not None:
-                        self.raw_sink(data)
-                    self._deliver(data, read_at, sink)
-                    rest = read_at + self.READ_INTERVAL - time.monotonic()
-                    if rest > 0.0:
-                        time.sleep(rest)
-        finally:
-            self._close()
+            data = os.read(fd, self.READ_SIZE)
+        except BlockingIOError:  # nothing after all
+            return fd, None
+        except OSError as exc:
+            self._lose(exc)
+            return None, now  # one try to reopen at once; the backoff after that
+        if not data:  # readable with nothing to read: the device is gone (as pyserial sees it)
+            self._lose(serial.SerialException("the port reports data but returned none (device disconnected?)"))
+            return None, now
+        if self.raw_sink is not None:
+            self.raw_sink(data)
+        self._deliver(data, now, sink)
+        return fd, None
+
+    def close(self) -> None:
+        port, self._port, self._fd = self._port, None, None
+        self.link.down()
+        if port is not None:
+            with contextlib.suppress(serial.SerialException, OSError):  # the device is gone: nothing to release
+                port.close()
 
     def status(self) -> dict:
         parser_stats = self._parser.stats()
@@ -167,30 +180,26 @@ class SerialSource(Source):
         }
 
     # -- port handling -------------------------------------------------------------------
-    def _open(self) -> serial.Serial | None:
-        """Try to open the port: the open port, or None (the link counts the failure)."""
+    def _open(self) -> int | None:
+        """Try to open the port: its (non-blocking) file descriptor, or None (the link counts the failure)."""
         self.link.attempt()
         try:
-            self._port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
+            port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
         except PortOpenError as exc:
             self.link.fail(str(exc))
             return None
+        self._port = port
+        self._fd = fd = port.fileno()
+        os.set_blocking(fd, False)
         if self.link.up():  # a reopen after a loss: start the stream afresh
             self._parser.reset()
             self._clock.reset()
             self._guard.rebase_next()
-        return self._port
+        return fd
 
     def _lose(self, exc: Exception) -> None:
         self.link.fail(f"{self.path} lost: {exc}")
-        self._close()
-
-    def _close(self) -> None:
-        port, self._port = self._port, None
-        self.link.down()
-        if port is not None:
-            with contextlib.suppress(serial.SerialException, OSError):  # the device is gone: nothing to release
-                port.close()
+        self.close()
 
     # -- samples -------------------------------------------------------------------------
     def _deliver(self, data: bytes, t_host: float, sink: Sink) -> None:

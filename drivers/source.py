@@ -22,6 +22,13 @@ Counters have one verb per kind of thing, and the same names wherever they mean 
 * ``Tracker.health()`` (service) assembles ``/health`` from them; the estimator's own
   ``diagnostics()`` (bias, rest, flags, skipped readings) go out with every estimate.
 
+A ``PolledSource`` never blocks: instead of a thread of its own it is driven by a
+``drivers.poller.Poller``, which one thread uses to read many sources at once (the service
+polls every serial port of a process from one thread). ``poll(sink, now)`` does what is due at
+host time ``now`` (connect, read what has arrived, hand its samples on) and says what to wait
+for next: a readable file descriptor and/or a time. ``run`` is still there: it drives the source
+with a Poller of its own, in the calling thread.
+
 A ``PushSource`` opens no connection of its own: the device sends its data to the
 service (an HTTP POST to ``/push/<push_path>``), which hands each request body to
 ``accept``. The service mounts that endpoint only when its source is a PushSource, so
@@ -36,7 +43,7 @@ from collections.abc import Callable
 
 from imutrack.orientation.sample import Sample
 
-__all__ = ["PushSource", "Sink", "Source"]
+__all__ = ["PolledSource", "PollWait", "PushSource", "Sink", "Source"]
 
 Sink = Callable[[Sample], bool]
 
@@ -74,6 +81,46 @@ class Source(ABC):
     @abstractmethod
     def status(self) -> dict:
         """A JSON-serialisable snapshot: at least {"live": bool, "samples": int}; see the module docstring."""
+
+
+#: What a polled source waits for: (a file descriptor whose readability is news, or None;
+#: a time.monotonic() time, s, to be polled at the latest, or None).
+PollWait = tuple[int | None, float | None]
+
+
+class PolledSource(Source):
+    """A source driven by a poller (drivers.poller.Poller) instead of a thread of its own; see the
+    module docstring. ``poll`` and ``close`` are called from one thread at a time."""
+
+    #: s, the shortest time between two polls of a source that has data (bytes arriving sooner wait
+    #: for the next poll): a 1 kHz device is read a few samples at a time, one wake-up for them all.
+    POLL_INTERVAL = 0.004
+
+    @abstractmethod
+    def poll(self, sink: Sink, now: float) -> PollWait:
+        """Do what is due at host time ``now`` (s, time.monotonic) without blocking: connect or
+        reconnect when the backoff allows, read what has arrived and hand its samples to ``sink``.
+        Returns what to wait for before the next call (PollWait). Raising ends the source (the
+        poller closes it and reports the error)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the device (the source may be polled again later: it reconnects)."""
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        """Poll this source alone in the calling thread until ``stop`` is set (returns within about
+        ``Poller.MAX_WAIT_S`` after)."""
+        from .poller import Poller
+
+        poller = Poller(self.POLL_INTERVAL)
+        poller.add(self, sink)
+        try:
+            while not stop.is_set() and poller.sources:
+                poller.round()
+        finally:
+            poller.close()
+        if poller.errors:
+            raise poller.errors[0][1]
 
 
 class PushSource(Source):

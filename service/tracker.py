@@ -1,16 +1,18 @@
 """The running tracker of one device: its source -> bounded buffer -> estimator -> published state.
 
-Two threads per device: the source's reader (``Source.run``) puts samples into a SampleBuffer;
-the estimator thread drains it, turns timestamps into steps with a StepClock
-(invalid, repeated and backward times are dropped; gaps longer than the estimator's
-``max_dt`` and clock jumps are not integrated; each is counted by its kind of
+The device's samples go into a SampleBuffer: from its source's own thread (``Source.run``), or,
+for a polled source (a serial port: drivers.source.PolledSource), from the process's one live
+thread (service.scheduler.Scheduler), which reads every polled source of the process. That same
+thread steps each device (``step_waiting``): it drains the buffer, turns timestamps into steps
+with a StepClock (invalid, repeated and backward times are dropped; gaps longer than the
+estimator's ``max_dt`` and clock jumps are not integrated; each is counted by its kind of
 orientation.timebase.FAULTS), steps the estimator over the whole chunk at once
-(FusionFilter.step_chunk: the compiled loop), and publishes one OrientationState per
-chunk, at most ``publish_hz`` a second: samples that arrive in between wait in the buffer
-and form the next chunk. HTTP handlers only read the latest published state and the
-counters published with it; a state renders each of its documents once, on first use
-(service.state). Devices share nothing, so one failing, reconnecting or slow device never
-holds up another (service.devices).
+(FusionFilter.step_chunk: the compiled loop), and publishes one OrientationState per chunk, at
+most ``publish_hz`` a second: samples that arrive in between wait in the buffer and form the
+next chunk. HTTP handlers only read the latest published state and the counters published with
+it; a state renders each of its documents once, on first use (service.state). Devices share
+nothing but that thread, whose watchdog sets a stalled device aside, so one failing,
+reconnecting or slow device never holds up another (service.devices, service.scheduler).
 
 The estimator itself skips and counts unusable readings (NaN, infinite, implausibly
 large, zero, gravity-free). Should it still fail on a sample, the failure is
@@ -25,7 +27,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Protocol
 
-from imutrack.drivers.source import Source
+from imutrack.drivers.source import PolledSource, Source
 from imutrack.orientation.frames import continuous_sign
 from imutrack.orientation.fusion import Diagnostics
 from imutrack.orientation.sample import Sample
@@ -33,6 +35,7 @@ from imutrack.orientation.timebase import StepClock
 
 from .buffer import SampleBuffer
 from .coverage import FieldCoverage
+from .scheduler import Scheduler
 from .settings import DEFAULTS
 from .state import OrientationState
 
@@ -90,9 +93,11 @@ class Tracker:
         self.publish_hz = publish_hz
         self.source = source
         self.estimator = estimator
-        #: s, the shortest time between two chunks of the estimator thread (1 / publish_hz): samples
-        #: arriving faster are stepped together, each still at its own dt, and published once.
+        #: s, the shortest time between two chunks (1 / publish_hz): samples arriving faster are
+        #: stepped together, each still at its own dt, and published once.
         self.min_chunk_s = 1.0 / publish_hz
+        #: s, time.monotonic of the last chunk the scheduler stepped.
+        self.stepped_at = -math.inf
         self.buffer = SampleBuffer(buffer_capacity)
         self.stale_after_s = stale_after_s
         rate = source.nominal_rate_hz
@@ -112,34 +117,47 @@ class Tracker:
         #: Called (no arguments, in the estimator's thread) after each state is published.
         self._listeners: tuple[Callable[[], None], ...] = ()
         self._stop_reading = threading.Event()
-        self._reader_done = threading.Event()
-        self._threads: list[threading.Thread] = []
+        self._reader: threading.Thread | None = None  # the source's own thread (not a polled source)
+        self._scheduler: Scheduler | None = None
+        self._unpolled: threading.Event | None = None  # set once the poller has let go of the source
         # Held while the estimator steps, so that a command (reset, tare) from an HTTP
         # handler runs between two batches of samples, never in the middle of one.
         self._estimator_lock = threading.Lock()
 
     # -- lifecycle ---------------------------------------------------------------
 
-    def start(self) -> None:
-        """Start the reader and estimator threads (returns at once)."""
+    def start(self, scheduler: Scheduler | None = None) -> None:
+        """Start reading and stepping (returns at once): in ``scheduler`` (default: the process's,
+        Scheduler.shared()), the source polled there if it is a PolledSource, else in a thread of its own."""
+        scheduler = Scheduler.shared() if scheduler is None else scheduler
+        self._scheduler = scheduler
         self._stop_reading.clear()
-        self._reader_done.clear()
-        self._threads = [
-            threading.Thread(target=self._read, name=f"imutrack-source-{self.name}", daemon=True),
-            threading.Thread(target=self._estimate, name=f"imutrack-estimator-{self.name}", daemon=True),
-        ]
-        for thread in self._threads:
-            thread.start()
+        self._unpolled = None
+        source = self.source
+        if isinstance(source, PolledSource) and not source.waits_for_room:
+            self._reader = None
+            scheduler.poller.add(source, self.buffer.put, self._source_failed)
+        else:
+            self._reader = threading.Thread(target=self._read, name=f"imutrack-source-{self.name}", daemon=True)
+            self._reader.start()
+        scheduler.add(self)
 
     def stop_reading(self) -> None:
         """Ask the source to stop (returns at once; ``stop`` waits)."""
         self._stop_reading.set()
+        if self._reader is None and self._scheduler is not None and self._unpolled is None:
+            self._unpolled = self._scheduler.poller.remove(self.source)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop reading; the estimator processes every sample already accepted, then stops too."""
-        self._stop_reading.set()
-        for thread in self._threads:
-            thread.join(timeout)
+        self.stop_reading()
+        if self._reader is not None:
+            self._reader.join(timeout)
+        elif self._unpolled is not None:
+            self._unpolled.wait(timeout)
+        if self._scheduler is not None:
+            self._scheduler.remove(self)
+        self.step_waiting()
 
     def _read(self) -> None:
         sink = self.buffer.put
@@ -152,35 +170,33 @@ class Tracker:
         try:
             self.source.run(sink, self._stop_reading)
         except Exception as exc:  # a broken source must not take the service down
-            self.source_error = f"{type(exc).__name__}: {exc}"
-        finally:
-            self._reader_done.set()
+            self._source_failed(exc)
 
-    def _estimate(self) -> None:
-        clock, period = time.monotonic, self.min_chunk_s
-        while True:
-            reader_done = self._reader_done.is_set()
-            samples = self.buffer.drain(timeout=0.05)
-            if samples:
-                started = clock()
-                self.process(samples)
-                rest = started + period - clock()
-                if rest > 0.0:  # let the next samples gather: one step and one publication for them all
-                    time.sleep(rest)
-            elif reader_done:  # nothing can arrive any more, and nothing is left
-                return
+    def _source_failed(self, exc: Exception) -> None:
+        self.source_error = f"{type(exc).__name__}: {exc}"
 
     # -- the per-sample path -----------------------------------------------------
 
     def process(self, samples: list[Sample]) -> None:
         """Run the estimator over samples (oldest first) and publish the result."""
         with self._estimator_lock:
-            try:
-                self._process(samples)
-            except Exception as exc:  # never expected; reported, and the service goes on
-                self.estimator_error = f"{type(exc).__name__}: {exc}"
-                self.estimator_restarts += 1
-                self.estimator.reset()
+            self._process_guarded(samples)
+
+    def step_waiting(self) -> None:
+        """Run the estimator over every sample waiting in the buffer, as one chunk, and publish the
+        result (the scheduler's step; the drain and the step are one, so chunks stay in order)."""
+        with self._estimator_lock:
+            samples = self.buffer.drain(0.0)
+            if samples:
+                self._process_guarded(samples)
+
+    def _process_guarded(self, samples: list[Sample]) -> None:
+        try:
+            self._process(samples)
+        except Exception as exc:  # never expected; reported, and the service goes on
+            self.estimator_error = f"{type(exc).__name__}: {exc}"
+            self.estimator_restarts += 1
+            self.estimator.reset()
 
     def command(self, action) -> None:
         """Run ``action(estimator)`` between sample batches, then republish the state."""
@@ -190,8 +206,8 @@ class Tracker:
                 self._publish(self._last_sample)
 
     def add_listener(self, listener: Callable[[], None]) -> None:
-        """Call ``listener()`` after each published state (in the estimator's thread: keep it short,
-        e.g. ``loop.call_soon_threadsafe``)."""
+        """Call ``listener()`` after each published state (in the scheduler's thread, which steps every
+        device: keep it short, e.g. ``loop.call_soon_threadsafe``)."""
         self._listeners = (*self._listeners, listener)
 
     def remove_listener(self, listener: Callable[[], None]) -> None:
