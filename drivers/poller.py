@@ -147,9 +147,9 @@ class Poller:
         for entry in added:
             self._entries[entry.source] = entry
         for source in removed:
-            entry = self._entries.get(source)
-            if entry is not None:
-                self._drop(entry)
+            taken = self._entries.get(source)
+            if taken is not None:
+                self._drop(taken)
 
     def _poll(self, entry: _Entry, now: float) -> None:
         try:

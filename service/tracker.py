@@ -145,8 +145,10 @@ class Tracker:
     def stop_reading(self) -> None:
         """Ask the source to stop (returns at once; ``stop`` waits)."""
         self._stop_reading.set()
-        if self._reader is None and self._scheduler is not None and self._unpolled is None:
-            self._unpolled = self._scheduler.poller.remove(self.source)
+        source = self.source
+        if isinstance(source, PolledSource) and self._reader is None and self._scheduler is not None \
+                and self._unpolled is None:
+            self._unpolled = self._scheduler.poller.remove(source)
 
     def stop(self, timeout: float = 5.0) -> None:
         """Stop reading; the estimator processes every sample already accepted, then stops too."""
