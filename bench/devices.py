@@ -1,6 +1,7 @@
 """N simulated serial IMUs at 1 kHz each, served by one ``imutrack serve``: CPU, latency and drops as N grows.
 
     python bench/devices.py [--devices 1,4,16,32] [--rate 1000] [--duration 10] [--publish-hz 250]
+                            [--rounds 1] [--imutrack NAME=PATH ...]
 
 For each N the bench opens N pseudo-terminals (simulator.pty.PtyDevice: to the server each is a
 serial port) and starts the installed ``imutrack serve --source d0=serial:///dev/pts/..?protocol=imutrack
@@ -19,6 +20,10 @@ window, as a share of one core. Drops: samples written and never integrated (the
 Fairness on two cores: the server runs pinned to core 0 (taskset), alone; the writer and the
 reader are pinned to core 1. Each N starts a fresh server and warms it up (--warmup s) before
 measuring for --duration s. Target (issue 12): 16 devices at 1 kHz on one core, no drops, under 50%.
+
+Side by side: ``--imutrack before=/path/to/other/venv/bin/imutrack --imutrack after=imutrack`` runs
+each named command in turn for every device count, in every one of ``--rounds`` rounds (so a busy
+shared machine disturbs both alike), and the summary gives each one's range over the rounds.
 """
 
 from __future__ import annotations
@@ -127,7 +132,7 @@ class Writer(threading.Thread):
             k = due
 
 
-def one_run(n: int, args, workdir: str) -> dict:
+def one_run(n: int, args, workdir: str, imutrack: str = IMUTRACK) -> dict:
     ptys = [PtyDevice() for _ in range(n)]
     names = [f"d{k}" for k in range(n)]
     sources = [arg for name, device in zip(names, ptys)
@@ -135,7 +140,7 @@ def one_run(n: int, args, workdir: str) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
     seconds = args.warmup + args.duration + 1.0
     writer = Writer(ptys, args.rate, seconds)
-    server = subprocess.Popen(pinned(SERVER_CORE, IMUTRACK, "serve", *sources, "--port", "0",
+    server = subprocess.Popen(pinned(SERVER_CORE, imutrack, "serve", *sources, "--port", "0",
                                      "--publish-hz", f"{args.publish_hz:g}"),
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     reader = None
@@ -215,6 +220,9 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=10.0, help="s measured per device count")
     parser.add_argument("--warmup", type=float, default=3.0, help="s before measuring")
     parser.add_argument("--publish-hz", type=float, default=250.0, help="the server's --publish-hz")
+    parser.add_argument("--rounds", type=int, default=1, help="rounds (each runs every command at every count)")
+    parser.add_argument("--imutrack", action="append", default=[], metavar="NAME=PATH",
+                        help="an imutrack command to measure, named (repeatable; default: the installed one)")
     parser.add_argument("--read-sockets", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.read_sockets:
@@ -226,19 +234,30 @@ def main() -> None:
     workdir = tempfile.mkdtemp(prefix="imutrack-devices-")
     print(f"{args.rate:g} Hz per device, publish_hz {args.publish_hz:g}, {args.duration:g} s measured per row; "
           "server on core 0, writer and WebSocket reader on core 1", flush=True)
-    print(f"{'devices':>7} {'server CPU':>10} {'p50 ms':>7} {'p99 ms':>7} {'documents':>9} {'samples':>9} "
-          f"{'dropped':>7} {'lost':>5}", flush=True)
-    rows = []
-    for n in (int(part) for part in args.devices.split(",")):
-        row = one_run(n, args, workdir)
-        rows.append(row)
-        print(f"{n:>7} {row['cpu']:>10.1%} {row['p50_ms']:>7.2f} {row['p99_ms']:>7.2f} {row['documents']:>9} "
-              f"{row['written']:>9} {row['dropped']:>7} {row['never_integrated']:>5}", flush=True)
-    if rows:
-        per_sample = statistics.median(row["cpu"] / (row["devices"] * args.rate) * 1e6 for row in rows)
-        print(f"server CPU per sample (median over rows): {per_sample:.1f} us "
-              "(parse, filter and publish; rendering and sending every WebSocket document included)")
-
+    commands = [tuple(given.split("=", 1)) for given in args.imutrack] or [("imutrack", IMUTRACK)]
+    print(f"{'round':>5} {'command':>10} {'devices':>7} {'server CPU':>10} {'p50 ms':>7} {'p99 ms':>7} "
+          f"{'documents':>9} {'samples':>9} {'dropped':>7} {'lost':>5}", flush=True)
+    rows: dict[tuple[str, int], list[dict]] = {}
+    counts = [int(part) for part in args.devices.split(",")]
+    for k in range(args.rounds):
+        for n in counts:
+            for label, command in commands:
+                row = one_run(n, args, workdir, command)
+                rows.setdefault((label, n), []).append(row)
+                print(f"{k + 1:>5} {label:>10} {n:>7} {row['cpu']:>10.1%} {row['p50_ms']:>7.2f} {row['p99_ms']:>7.2f} "
+                      f"{row['documents']:>9} {row['written']:>9} {row['dropped']:>7} {row['never_integrated']:>5}",
+                      flush=True)
+    print(f"\nranges over {args.rounds} round(s): server CPU (share of one core), p50 and p99 latency (ms), "
+          "samples dropped + never integrated")
+    for (label, n), measured in rows.items():
+        def span(key: str, scale: float = 1.0, fmt: str = ".1f", measured: list[dict] = measured) -> str:
+            values = [row[key] * scale for row in measured]
+            return f"{min(values):{fmt}}-{max(values):{fmt}}" if len(values) > 1 else f"{values[0]:{fmt}}"
+        lost = sum(row["dropped"] + row["never_integrated"] for row in measured)
+        per_sample = statistics.median(row["cpu"] / (n * args.rate) * 1e6 for row in measured)
+        print(f"{label:>10} {n:>3} devices: CPU {span('cpu', 100.0, '.0f')}%, p50 {span('p50_ms')}, "
+              f"p99 {span('p99_ms')} ms, lost {lost}; {per_sample:.1f} us of server CPU per sample (median)",
+              flush=True)
 
 if __name__ == "__main__":
     main()

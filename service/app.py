@@ -39,6 +39,7 @@ from .api import calibration, control, docs, health, orientation, page, push, re
 from .api import devices as devices_api
 from .api.deps import device_path
 from .api.errors import EXCEPTION_HANDLERS, error_responses
+from .api.fanout import Fanout
 from .api.streams import Streams
 from .devices import Devices
 from .guard import Guard
@@ -97,6 +98,8 @@ def create_app(devices: Devices | Tracker, settings: Settings | None = None) -> 
     app.state.relative = RelativeDocuments(devices)
     app.state.settings = settings
     app.state.streams = Streams(settings.max_streams)
+    app.state.fanout = Fanout()
+    app.state.streams.on_close(app.state.fanout.close)
     changing = {**_GUARDED, **_STATE_CHANGING}
     included = [(orientation.router, "", _GUARDED), (health.router, "", _GUARDED), (page.router, "", _GUARDED),
                 (calibration.router, "", _GUARDED), (control.router, "", changing),

@@ -7,11 +7,13 @@
 The query takes the options of the matching GET (``frame``, ``continuous``; ``sequence``).
 A socket is sent the current document at once, if there is one, and then each new one as soon
 as its device publishes it (the tracker calls back; no polling): at most ``publish_hz`` a
-second per device. A client that reads more slowly than that is sent the latest document when
+second per device. Sockets that want the same documents share one fetch and one decode of each
+(api.fanout: one event-loop callback per round of publications, whatever the count of devices
+and sockets). A client that reads more slowly than that is sent the latest document when
 it is ready for the next one; nothing queues up. The service reads nothing from the client
 (messages are dropped; a close closes). Sockets share the bound of the streams
 (``max_streams``: the handshake is refused with 503 ``too_many_streams`` beyond) and end
-within ``Streams.STEP_S`` when the server stops; an unknown device is refused with 404
+when the server stops (Streams.close ends the fan-out); an unknown device is refused with 404
 ``unknown_device``. The guard (service.guard) checks Host, token and origin first.
 """
 
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Hashable, Sequence
 
 from fastapi import APIRouter, WebSocket
 from starlette.websockets import WebSocketDisconnect
@@ -28,6 +30,7 @@ from ..relative import RelativeDocuments
 from ..tracker import Tracker
 from .deps import find_device
 from .errors import ApiError, error_response
+from .fanout import Fanout
 from .orientation import CONTINUOUS_QUERY, FRAME_QUERY, EarthFrame
 from .relative import FROM_QUERY, SEQUENCE_QUERY, TO_QUERY, relative_or_error
 from .relative import Sequence as EulerSequence
@@ -38,55 +41,43 @@ __all__ = ["router", "serve_documents"]
 router = APIRouter()
 
 
-async def serve_documents(websocket: WebSocket, trackers: Sequence[Tracker],
+async def serve_documents(websocket: WebSocket, key: Hashable, trackers: Sequence[Tracker],
                           current: Callable[[], bytes | None]) -> None:
     """Accept ``websocket`` and send it each new document ``current()`` gives (a new bytes object: a new
-    document), looking whenever one of ``trackers`` publishes; until the client goes or the server stops."""
+    document) as one of the app's fan-out group ``key`` (api.fanout), whose news is a publication of
+    one of ``trackers``; until the client goes or the server stops."""
     streams: Streams = websocket.app.state.streams
+    fanout: Fanout = websocket.app.state.fanout
     try:
         streams.acquire()
     except ApiError as exc:
         await _deny(websocket, exc)
         return
-    loop = asyncio.get_running_loop()
-    news = asyncio.Event()
-
-    def published() -> None:  # in a tracker's thread
-        loop.call_soon_threadsafe(news.set)
-
-    for tracker in trackers:
-        tracker.add_listener(published)
-    gone = asyncio.Event()
+    client = fanout.subscribe(key, trackers, current)
+    gone = False
 
     async def read_until_closed() -> None:
+        nonlocal gone
         with contextlib.suppress(WebSocketDisconnect, RuntimeError):
             while (await websocket.receive())["type"] != "websocket.disconnect":
                 pass
-        gone.set()
-        news.set()
+        gone = True
+        client.end()
 
     try:
         await websocket.accept()
         reader = asyncio.create_task(read_until_closed())
-        last = None
-        while not gone.is_set() and not streams.closing:
-            news.clear()
-            document = current()
-            if document is not None and document is not last:
-                last = document
-                await websocket.send_text(document.decode())
-            wake = loop.call_later(Streams.STEP_S, news.set)  # to notice a stop (cheaper than wait_for)
-            await news.wait()
-            wake.cancel()
+        send = websocket.send_text
+        while (text := await client.next()) is not None:
+            await send(text)
         reader.cancel()
-        if not gone.is_set():
+        if not gone:
             with contextlib.suppress(Exception):  # the server is stopping: a clean close if the client is there
                 await websocket.close(1001)
     except (WebSocketDisconnect, OSError):
         pass
     finally:
-        for tracker in trackers:
-            tracker.remove_listener(published)
+        fanout.unsubscribe(client)
         streams.release()
 
 
@@ -106,7 +97,7 @@ async def _orientation_socket(websocket: WebSocket, name: str | None, frame: str
         state = tracker.state
         return None if state is None else state.document(frame, continuous)
 
-    await serve_documents(websocket, (tracker,), current)
+    await serve_documents(websocket, ("device", tracker.name, frame, continuous), (tracker,), current)
 
 
 @router.websocket("/ws")
@@ -141,4 +132,4 @@ async def relative_socket(websocket: WebSocket, from_name: str = FROM_QUERY, to_
         except ApiError:  # no estimate yet: nothing to send
             return None
 
-    await serve_documents(websocket, trackers, current)
+    await serve_documents(websocket, ("relative", from_name, to_name, sequence, continuous), trackers, current)

@@ -7,6 +7,8 @@ before it answers and gives it back when the response ends, however it ends; the
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 from .errors import ApiError
 
 __all__ = ["Streams"]
@@ -22,6 +24,11 @@ class Streams:
         self.limit = limit
         self.open = 0
         self.closing = False
+        self._on_close: list[Callable[[], None]] = []
+
+    def on_close(self, callback: Callable[[], None]) -> None:
+        """Call ``callback()`` (in the event loop) when ``close()`` is (e.g. the WebSocket fan-out's end)."""
+        self._on_close.append(callback)
 
     def acquire(self) -> None:
         """Take a place for one more stream; ApiError 503 ``too_many_streams`` when none is left."""
@@ -38,3 +45,5 @@ class Streams:
     def close(self) -> None:
         """End every open stream (each returns within STEP_S) and refuse new ones."""
         self.closing = True
+        for callback in self._on_close:
+            callback()
