@@ -1,6 +1,7 @@
 """GET /orientation under load: imutrack serving a live source and open streams, against a bare app.
 
     python bench/load.py [--rounds 3] [--duration 10] [--connections 16] [--streams 100] [--devices 4] [--rate 1000]
+                         [--imutrack NAME=PATH ...]
 
 Two servers are measured side by side, in alternating rounds of one run:
 
@@ -132,11 +133,11 @@ def wrk(url: str, connections: int, duration: float, server_pid: int) -> dict:
             "socket_errors": socket_errors.group(0) if socket_errors else ""}
 
 
-def start_imutrack(devices: int, rate: float, streams: int) -> tuple[subprocess.Popen, str]:
+def start_imutrack(devices: int, rate: float, streams: int, imutrack: str = IMUTRACK) -> tuple[subprocess.Popen, str]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("IMUTRACK_")}
     env["IMUTRACK_MAX_STREAMS"] = str(max(128, streams + 8))
     sources = [arg for k in range(devices) for arg in ("--source", f"d{k}=sim:random?rate={rate:g}&seed={k}")]
-    process = subprocess.Popen(pinned(SERVER_CORE, IMUTRACK, "serve", *sources, "--port", "0"),
+    process = subprocess.Popen(pinned(SERVER_CORE, imutrack, "serve", *sources, "--port", "0"),
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     line = process.stdout.readline()
     match = re.search(r"http://127\.0\.0\.1:\d+", line)
@@ -186,8 +187,8 @@ def stop(process: subprocess.Popen, sig: int = signal.SIGINT) -> int:
             process.kill()
 
 
-def round_imutrack(args, workdir: str) -> tuple[dict, bytes]:
-    server, url = start_imutrack(args.devices, args.rate, args.streams)
+def round_imutrack(args, workdir: str, imutrack: str = IMUTRACK) -> tuple[dict, bytes]:
+    server, url = start_imutrack(args.devices, args.rate, args.streams, imutrack)
     names = [f"d{k}" for k in range(args.devices)]
     report = os.path.join(workdir, "streams.json")
     port = url.rsplit(":", 1)[1]
@@ -224,6 +225,9 @@ def main() -> None:
     parser.add_argument("--streams", type=int, default=100, help="open /stream connections on imutrack")
     parser.add_argument("--devices", type=int, default=4, help="simulated devices imutrack tracks")
     parser.add_argument("--rate", type=float, default=1000.0, help="Hz, each simulated device's sample rate")
+    parser.add_argument("--imutrack", action="append", default=[], metavar="NAME=PATH",
+                        help="an imutrack command to measure, named (repeatable; each is measured in every round "
+                        "against the same bare run; default: the installed one)")
     parser.add_argument("--bare-server", nargs=2, help=argparse.SUPPRESS)
     parser.add_argument("--hold-streams", nargs=3, help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -249,34 +253,42 @@ def main() -> None:
           flush=True)
     print(f"{'round':>5} {'server':>8} {'req/s':>9} {'p99 ms':>7} {'req/cpu-s':>9} {'srv cpu':>7} {'wrk cpu':>7}"
           "  extra", flush=True)
-    ratios, cpu_ratios, rows = [], [], []
+    commands = [tuple(given.split("=", 1)) for given in args.imutrack] or [("imutrack", IMUTRACK)]
+    ratios: dict[str, list[float]] = {label: [] for label, _ in commands}
+    cpu_ratios: dict[str, list[float]] = {label: [] for label, _ in commands}
+    rows: dict[str, list[dict]] = {label: [] for label, _ in commands}
     for k in range(args.rounds):
-        mine, document = round_imutrack(args, workdir)
+        measured = []
+        for label, command in commands:
+            mine, document = round_imutrack(args, workdir, command)
+            measured.append((label, mine))
         bare_server, bare_url = start_bare(document, workdir)
         try:
             time.sleep(2.0)
             bare = wrk(bare_url, args.connections, args.duration, bare_server.pid)
         finally:
             stop(bare_server, signal.SIGTERM)
-        ratios.append(mine["rps"] / bare["rps"])
-        cpu_ratios.append(mine["per_cpu_s"] / bare["per_cpu_s"])
-        rows.append((mine, bare))
-        print(f"{k + 1:>5} {'imutrack':>8} {mine['rps']:>9.0f} {mine['p99_ms']:>7.2f} {mine['per_cpu_s']:>9.0f} "
-              f"{mine['server_cpu']:>7.0%} {mine['wrk_cpu']:>7.0%}  "
-              f"ingest {mine['ingest_hz']:.0f} Hz, dropped {mine['dropped']}, stream events "
-              f"{mine['stream_events']}, streams ended {mine['streams_ended']}, non-2xx {mine['non_2xx']}, "
-              f"exit {mine['exit']} {mine['socket_errors']}", flush=True)
+        for label, mine in measured:
+            ratios[label].append(mine["rps"] / bare["rps"])
+            cpu_ratios[label].append(mine["per_cpu_s"] / bare["per_cpu_s"])
+            rows[label].append(mine)
+            print(f"{k + 1:>5} {label[:8]:>8} {mine['rps']:>9.0f} {mine['p99_ms']:>7.2f} {mine['per_cpu_s']:>9.0f} "
+                  f"{mine['server_cpu']:>7.0%} {mine['wrk_cpu']:>7.0%}  "
+                  f"ratio {ratios[label][-1]:.3f}, per CPU-s {cpu_ratios[label][-1]:.3f}; "
+                  f"ingest {mine['ingest_hz']:.0f} Hz, dropped {mine['dropped']}, stream events "
+                  f"{mine['stream_events']}, streams ended {mine['streams_ended']}, non-2xx {mine['non_2xx']}, "
+                  f"exit {mine['exit']} {mine['socket_errors']}", flush=True)
         print(f"{k + 1:>5} {'bare':>8} {bare['rps']:>9.0f} {bare['p99_ms']:>7.2f} {bare['per_cpu_s']:>9.0f} "
-              f"{bare['server_cpu']:>7.0%} {bare['wrk_cpu']:>7.0%}  "
-              f"ratio {ratios[-1]:.3f}, per CPU-s {cpu_ratios[-1]:.3f} {bare['socket_errors']}", flush=True)
-    p99 = max(mine["p99_ms"] for mine, _ in rows)
-    p99_median = statistics.median(mine["p99_ms"] for mine, _ in rows)
-    dropped = sum(mine["dropped"] for mine, _ in rows)
-    print(f"ratio imutrack/bare requests/s: median {statistics.median(ratios):.3f} "
-          f"(rounds {', '.join(f'{r:.3f}' for r in ratios)}); per server CPU-second: median "
-          f"{statistics.median(cpu_ratios):.3f}; imutrack p99: median {p99_median:.2f} ms, at most {p99:.2f} ms; "
-          f"samples dropped {dropped}")
-
+              f"{bare['server_cpu']:>7.0%} {bare['wrk_cpu']:>7.0%}  {bare['socket_errors']}", flush=True)
+    for label, _ in commands:
+        p99s = [mine["p99_ms"] for mine in rows[label]]
+        dropped = sum(mine["dropped"] for mine in rows[label])
+        print(f"{label}: ratio imutrack/bare requests/s: median {statistics.median(ratios[label]):.3f} "
+              f"(rounds {', '.join(f'{r:.3f}' for r in ratios[label])}); per server CPU-second: median "
+              f"{statistics.median(cpu_ratios[label]):.3f} "
+              f"(rounds {', '.join(f'{r:.3f}' for r in cpu_ratios[label])}); "
+              f"imutrack p99: median {statistics.median(p99s):.2f} ms, at most {max(p99s):.2f} ms; "
+              f"samples dropped {dropped}")
 
 if __name__ == "__main__":
     main()

@@ -2,7 +2,12 @@
 
 ``SimSource`` generates the simulator's samples in small chunks and hands each to
 the sink when its timestamp comes due on the host's monotonic clock, so a service
-fed by it behaves as with a real device. The ground truth stays available through
+fed by it behaves as with a real device. It is a polled source (drivers.source.PolledSource):
+in the service the process's one live thread polls it with the serial ports
+(service.scheduler), at most every ``POLL_INTERVAL`` (the samples due meanwhile go on
+together, as a USB device delivers them in frames); ``run`` polls it alone.
+``stream`` paces the samples in the calling thread and also gives each one's true orientation
+(``imutrack simulate``). The ground truth stays available through
 ``profile.orientation(t)`` for any sample time t (s, the simulator's clock, which
 starts at 0). ``open_url`` opens a ``sim`` URL (the simulator registers the scheme with
 ``imutrack.drivers.register_scheme``).
@@ -14,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from imutrack.drivers.source import Sink, Source
+from imutrack.drivers.source import PolledSource, PollWait, Sink
 from imutrack.drivers.url import Number, Option, SourceUrl
 from imutrack.orientation.sample import Sample
 
@@ -27,7 +32,7 @@ __all__ = ["MAX_RATE_HZ", "SimSource", "URL_OPTIONS", "open_url"]
 MAX_RATE_HZ = 10_000.0
 
 
-class SimSource(Source):
+class SimSource(PolledSource):
     """Simulated IMU in real time: ``profile`` a name of simulator.profiles or a Profile;
     ``speed`` > 1 runs faster than real time."""
 
@@ -38,6 +43,8 @@ class SimSource(Source):
     #: s, the shortest sleep between deliveries: above 1 kHz the samples due within a millisecond are
     #: handed on together (as a USB device delivers in 1 ms frames), not each after a wake-up of its own.
     WAKE_S = 0.001
+    #: The most samples one poll hands on (a source far behind its time catches up over several rounds).
+    MOST_PER_POLL = 4096
 
     def __init__(
         self,
@@ -64,6 +71,11 @@ class SimSource(Source):
         self.samples = 0  # handed to the sink
         self.drops = 0  # of those, refused by the sink (lost)
         self._live = False
+        # poll's place: the samples of the current chunk, the next one's index, and the
+        # (host time, simulated time) pair that maps one clock onto the other
+        self._chunk: list[Sample] = []
+        self._next = 0
+        self._origin: tuple[float, float] | None = None
 
     @property
     def name(self) -> str:
@@ -77,8 +89,30 @@ class SimSource(Source):
     def nominal_rate_hz(self) -> float:
         return self.rate_hz
 
-    def run(self, sink: Sink, stop: threading.Event) -> None:
-        self.stream(lambda sample, _q: sink(sample), stop)
+    def poll(self, sink: Sink, now: float) -> PollWait:
+        """Hand on every sample due at host time ``now``; wait for the next one's time (at least
+        POLL_INTERVAL on)."""
+        self._live = True
+        chunk_size = max(1, round(self.rate_hz * self.CHUNK_S))
+        for _ in range(self.MOST_PER_POLL):
+            if self._next >= len(self._chunk):
+                self._chunk = list(self.imu.next_batch(chunk_size)[0].samples())
+                self._next = 0
+            sample = self._chunk[self._next]
+            if self._origin is None:
+                self._origin = (now, sample.t)
+            due = self._origin[0] + (sample.t - self._origin[1]) / self.speed
+            if due > now:
+                return None, max(due, now + self.POLL_INTERVAL)
+            self._next += 1
+            self.samples += 1
+            if not sink(sample):
+                self.drops += 1
+        return None, now  # far behind (a huge speed): the rest at the next round, the other sources first
+
+    def close(self) -> None:
+        self._live = False
+        self._origin = None  # polled again: simulated time goes on from here, without catching up
 
     def stream(self, deliver: Callable[[Sample, tuple], bool], stop: threading.Event, count: int | None = None) -> None:
         """Like run, but ``deliver(sample, q_true)`` also gets the true orientation (w, x, y, z);
