@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, ClassVar
 
 from imutrack.drivers.poller import Poller
@@ -67,6 +68,8 @@ class Scheduler:
         self._stalled: set[Tracker] = set()  # set aside: their step has not returned
         #: How many times a stalled step made a new worker take over.
         self.takeovers = 0
+        #: Called (no arguments, in the worker) after each round that stepped a device.
+        self._round_listeners: tuple[Callable[[], None], ...] = ()
 
     @classmethod
     def shared(cls) -> Scheduler:
@@ -99,6 +102,18 @@ class Scheduler:
             self._trackers = tuple(known for known in self._trackers if known is not tracker)
             tracker.buffer.on_ready = None
 
+    def add_round_listener(self, listener: Callable[[], None]) -> None:
+        """Call ``listener()`` after each round that stepped a device (in the worker: keep it short). For
+        work that is better done once for all the devices a round published, e.g. one wake-up of the
+        event loop (api.fanout)."""
+        with self._lock:
+            if listener not in self._round_listeners:
+                self._round_listeners = (*self._round_listeners, listener)
+
+    def remove_round_listener(self, listener: Callable[[], None]) -> None:
+        with self._lock:
+            self._round_listeners = tuple(known for known in self._round_listeners if known != listener)
+
     def close(self, timeout: float = 5.0) -> None:
         """End both threads and close every polled source still added (not the shared scheduler's use)."""
         with self._lock:
@@ -126,6 +141,7 @@ class Scheduler:
             poller.round(timeout)
             now = clock()
             next_due = now + Poller.MAX_WAIT_S
+            stepped = False
             for tracker in self._trackers:
                 if not len(tracker.buffer) or tracker in self._stalled:
                     continue
@@ -141,6 +157,10 @@ class Scheduler:
                         self._stalled.discard(tracker)
                         return
                 tracker.stepped_at = now
+                stepped = True
+            if stepped:
+                for listener in self._round_listeners:
+                    listener()
             timeout = max(0.0, next_due - clock())
 
     def _watch(self) -> None:

@@ -142,6 +142,11 @@ class Tracker:
             self._reader.start()
         scheduler.add(self)
 
+    @property
+    def scheduler(self) -> Scheduler | None:
+        """The scheduler the tracker was started in (None before ``start``)."""
+        return self._scheduler
+
     def stop_reading(self) -> None:
         """Ask the source to stop (returns at once; ``stop`` waits)."""
         self._stop_reading.set()

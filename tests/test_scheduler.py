@@ -149,8 +149,9 @@ def test_serial_ports_share_the_poller_and_an_unplugged_one_stalls_no_other(sche
             for device in devices[1:] if index >= 10 else devices:
                 assert device.write(chunk) == len(chunk)
             if index % 4 == 0 or index == 9:
-                plugged = trackers if index < 10 else trackers[1:]
-                wait_for(lambda: all(t.buffer.accepted >= 50 * (index + 1) for t in plugged), "reading")
+                plugged, written = (trackers if index < 10 else trackers[1:]), 50 * (index + 1)
+                wait_for(lambda plugged=plugged, written=written: all(t.buffer.accepted >= written for t in plugged),
+                         "reading")
         wait_for(lambda: all(t.integrated == 2000 for t in trackers[1:]), "every line of the ports still plugged")
         wait_for(lambda: trackers[0].source.status()["reconnect_attempts"] > 0, "the unplugged one retrying")
         assert 0 < trackers[0].integrated < 2000

@@ -7,9 +7,10 @@ trackers whose publications make news for it, and ``current()``, the latest docu
 ``current()`` call and one decode per document.
 
 When any watched tracker publishes (in the scheduler's thread, service.scheduler), the fan-out
-asks the event loop for one ``flush`` (``call_soon_threadsafe``, and only when none is pending:
-the devices stepped in one round of the scheduler make one flush between them, not one per
-device and client). The flush looks at every group once and hands each new document to its
+notes it; at the end of that scheduler round it asks the event loop for one ``flush``
+(``call_soon_threadsafe``, and only when none is pending): the devices stepped in one round
+make one wake-up of the loop between them, not one per device and client. (A tracker not in a
+scheduler asks at once.) The flush looks at every group once and hands each new document to its
 clients. Each client is its socket's own task, waiting on a future: a client that reads slowly
 is sent the latest document when it is ready for the next (nothing queues up) and holds up no
 other. ``close()`` (the server stopping: api.streams.Streams.close) ends every client.
@@ -18,10 +19,12 @@ other. ``close()`` (the server stopping: api.streams.Streams.close) ends every c
 from __future__ import annotations
 
 import asyncio
+import threading
 from collections.abc import Callable, Hashable, Sequence
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from ..scheduler import Scheduler
     from ..tracker import Tracker
 
 __all__ = ["Fanout", "FanoutClient"]
@@ -90,14 +93,18 @@ class Fanout:
         self._groups: dict[Hashable, _Group] = {}
         self._watched: dict[Tracker, int] = {}  # tracker: groups watching it
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._pending = False
+        self._loop_thread: int | None = None
+        self._news = False  # a watched tracker published since the last flush was asked for
+        self._pending = False  # a flush is asked for and has not started
         self._closed = False
+        self._schedulers: set[Scheduler] = set()  # those this fan-out listens to the rounds of
 
     def subscribe(self, key: Hashable, trackers: Sequence[Tracker],
                   current: Callable[[], bytes | None]) -> FanoutClient:
         """A new client of group ``key`` (made with ``trackers`` and ``current`` if it is the first);
         in the event loop. The current document, if any, is its first."""
         self._loop = asyncio.get_running_loop()
+        self._loop_thread = threading.get_ident()
         group = self._groups.get(key)
         if group is None:
             group = self._groups[key] = _Group(current, trackers)
@@ -105,6 +112,10 @@ class Fanout:
                 count = self._watched.get(tracker, 0)
                 if not count:
                     tracker.add_listener(self._published)
+                    scheduler = tracker.scheduler
+                    if scheduler is not None and scheduler not in self._schedulers:
+                        self._schedulers.add(scheduler)
+                        scheduler.add_round_listener(self._round_done)
                 self._watched[tracker] = count + 1
         client = FanoutClient(group)
         group.clients.append(client)
@@ -136,14 +147,22 @@ class Fanout:
     def close(self) -> None:
         """End every client, now and to come (the server is stopping)."""
         self._closed = True
+        for scheduler in self._schedulers:
+            scheduler.remove_round_listener(self._round_done)
         for group in self._groups.values():
             for client in group.clients:
                 client.end()
 
-    def _published(self) -> None:  # in the scheduler's thread
+    def _published(self) -> None:  # in the scheduler's thread, or the loop's (a command: reset, tare)
+        self._news = True
+        if not self._schedulers or threading.get_ident() == self._loop_thread:
+            self._round_done()
+
+    def _round_done(self) -> None:  # in the scheduler's thread
         loop = self._loop
-        if self._pending or loop is None:
+        if not self._news or self._pending or loop is None:
             return
+        self._news = False
         self._pending = True
         try:
             loop.call_soon_threadsafe(self._flush)
