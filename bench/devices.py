@@ -80,8 +80,8 @@ async def read_sockets(port: int, names: list[str], report: str) -> None:
 
     async def one(index: int, name: str) -> None:
         async with connect(f"ws://127.0.0.1:{port}/devices/{name}/ws", max_queue=None) as socket:
-            async for message in socket:
-                arrivals.append((index, json.loads(message)["t"], clock()))
+            async for message in socket:  # '{"t": 12.345, ...': the time without decoding it all (a light reader)
+                arrivals.append((index, float(message[6:message.index(",", 6)]), clock()))
 
     stop = asyncio.Event()
     asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
