@@ -18,9 +18,9 @@ import threading
 
 from imutrack.orientation.calibration import Calibration
 
-from .source import PushSource, Sink, Source
+from .source import PolledSource, PollWait, PushSource, Sink, Source
 
-__all__ = ["CalibratedSource", "CalibratedPushSource", "calibrated"]
+__all__ = ["CalibratedPolledSource", "CalibratedSource", "CalibratedPushSource", "calibrated"]
 
 
 class CalibratedSource(Source):
@@ -66,8 +66,35 @@ class CalibratedPushSource(CalibratedSource, PushSource):
         return inner.accept(body)
 
 
+class CalibratedPolledSource(CalibratedSource, PolledSource):
+    """A calibrated polled source: still polled (drivers.poller), its samples corrected on the way out."""
+
+    def __init__(self, inner: PolledSource, calibration: Calibration) -> None:
+        super().__init__(inner, calibration)
+        self.POLL_INTERVAL = inner.POLL_INTERVAL
+        self._sinks: tuple[Sink, Sink] | None = None  # (the poller's sink, the correcting one)
+
+    def poll(self, sink: Sink, now: float) -> PollWait:
+        inner = self.inner
+        assert isinstance(inner, PolledSource)
+        sinks = self._sinks
+        if sinks is None or sinks[0] is not sink:
+            correct = self._correct
+            sinks = self._sinks = (sink, lambda sample: sink(correct(sample)))
+        return inner.poll(sinks[1], now)
+
+    def close(self) -> None:
+        inner = self.inner
+        assert isinstance(inner, PolledSource)
+        inner.close()
+
+    run = PolledSource.run
+
+
 def calibrated(source: Source, calibration: Calibration) -> CalibratedSource:
     """``source`` with ``calibration`` applied to every sample it delivers."""
     if isinstance(source, PushSource):
         return CalibratedPushSource(source, calibration)
+    if isinstance(source, PolledSource):
+        return CalibratedPolledSource(source, calibration)
     return CalibratedSource(source, calibration)

@@ -162,3 +162,31 @@ def test_serial_ports_share_the_poller_and_an_unplugged_one_stalls_no_other(sche
     finally:
         for device in devices:
             device.close()
+
+
+def test_a_calibrated_polled_source_is_still_polled_and_corrected(tmp_path):
+    """?calibration= on a polled source (here sim, polled like a serial port) keeps it polled: the poller hands
+    on exactly the raw source's samples, corrected."""
+    from imutrack.drivers import open_source
+    from imutrack.drivers.calibration_file import write_calibration
+    from imutrack.drivers.poller import Poller
+    from imutrack.orientation.calibration import Calibration, GyroCalibration
+
+    calibration = Calibration(device="lab", date="2026-12-15T16:00:00Z",
+                              gyro=GyroCalibration((0.02, -0.01, 0.005), (1e-5, 1e-5, 1e-5), 31.0))
+    path = tmp_path / "c.toml"
+    write_calibration(path, calibration)
+    raw = open_source("sim?rate=1000&seed=3")
+    corrected = open_source(f"sim?rate=1000&seed=3&calibration={path}")
+    assert isinstance(corrected, PolledSource)
+    got: dict = {"raw": [], "corrected": []}
+    poller = Poller()
+    poller.add(raw, lambda s: got["raw"].append(s) or True)
+    poller.add(corrected, lambda s: got["corrected"].append(s) or True)
+    try:
+        wait_for(lambda: min(map(len, got.values())) >= 100, "samples from both", pump=poller.round)
+    finally:
+        poller.close()
+    correct = calibration.corrector()
+    assert [correct(s) for s in got["raw"][:100]] == got["corrected"][:100]
+    assert got["raw"][:100] != got["corrected"][:100]
