@@ -1,6 +1,7 @@
 """The Source interface: anything that delivers Samples in real time.
 
-A source runs in its own thread: the service calls ``run(sink, stop)``, which reads
+A source runs in its own thread (a ``PolledSource`` is polled instead; see below): the
+service calls ``run(sink, stop)``, which reads
 from the device (or file, or simulator) and calls ``sink(sample)`` for each Sample
 until ``stop`` is set, then returns. ``sink`` returns False when the sample could
 not be accepted (the service's buffer was full); the source counts that as a drop.

@@ -6,9 +6,10 @@ them from ``--source NAME=URL`` (repeatable; a bare ``--source URL`` is the devi
 1 to 64 letters, digits, ``_``, ``-`` or ``.``, starting with a letter or digit, so they fit a
 URL path (``/devices/NAME/orientation``); two devices of one name are an error.
 
-Every device is a Tracker of its own: its own source thread, buffer, estimator thread,
-estimator and counters, so one device failing, reconnecting or being slow never holds up
-another. The first device is the one the single-device endpoints (``/orientation``,
+Every device is a Tracker of its own: its own source, buffer, estimator, lock and counters;
+the process's one live thread (service.scheduler) reads the polled sources (serial ports, the
+simulator) and steps every device, and sets a stalled device aside, so one device failing,
+reconnecting or being slow never holds up another. The first device is the one the single-device endpoints (``/orientation``,
 ``/stream``, ...) mean.
 """
 
