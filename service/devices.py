@@ -9,8 +9,8 @@ URL path (``/devices/NAME/orientation``); two devices of one name are an error.
 Every device is a Tracker of its own: its own source, buffer, estimator, lock and counters;
 the process's one live thread (service.scheduler) reads the polled sources (serial ports, the
 simulator) and steps every device, and sets a stalled device aside, so one device failing,
-reconnecting or being slow never holds up another. The first device is the one the single-device endpoints (``/orientation``,
-``/stream``, ...) mean.
+reconnecting or being slow never holds up another. The first device is the one the
+single-device endpoints (``/orientation``, ``/stream``, ...) mean.
 """
 
 from __future__ import annotations
