@@ -21,13 +21,13 @@ Sources that are not polled (phone, replay, MQTT, simulator: anything that is no
 meet the others' in the devices' buffers. Each device keeps its own buffer, estimator, lock and
 counters: a failing source (its poll raising) is dropped alone and reported by its device.
 
-Start-up: the compiled step loads in a thread of its own when the scheduler gets its first device
-(orientation.fusion.kernel.chunk_ready: from the on-disk cache, well under a second). For up to
-``KERNEL_WAIT_S`` the worker reads but does not step, so the first chunk goes through the compiled
-step instead of the plain-Python one (31 us a sample, which 16 devices at 1 kHz could not keep up
-with, and which would starve the loading thread of the GIL); the samples wait in the buffers
-meanwhile. A kernel that takes longer (compiled afresh: 10 to 20 s) is waited for no more: until it
-is there, devices are stepped in plain Python (the same numbers).
+Start-up: when the scheduler gets its first device, ``add`` loads the compiled step first
+(orientation.fusion.kernel.chunk_ready: from the on-disk cache, well under a second) and waits
+for it up to ``KERNEL_WAIT_S``, before anything is read. Otherwise the first chunks would go
+through the plain-Python step (31 us a sample, which 16 devices at 1 kHz cannot keep up with)
+while the loading thread holds the GIL for long stretches and the ports fill up. A kernel that
+takes longer (compiled afresh: 10 to 20 s) is waited for no more: until it is there, devices
+are stepped in plain Python (the same numbers).
 
 ``Scheduler.shared()`` is the process's scheduler, made on first use: ``Tracker.start()`` joins
 it unless given another, so every device of a process, however it was created, shares the two
@@ -60,7 +60,7 @@ class Scheduler:
     STALL_S = 0.5
     #: s, how often the watchdog looks.
     WATCH_S = 0.1
-    #: s, the longest the worker waits for the compiled step before stepping in plain Python (see above).
+    #: s, the longest the first ``add`` waits for the compiled step (see the module docstring).
     KERNEL_WAIT_S = 3.0
 
     _shared: ClassVar[Scheduler | None] = None
@@ -102,7 +102,9 @@ class Scheduler:
             tracker.buffer.on_ready = self.poller.wake
             self._trackers = (*self._trackers, tracker)
             if self._worker is None:
-                chunk_ready()  # start loading the compiled step now, before the first samples
+                deadline = time.monotonic() + self.KERNEL_WAIT_S
+                while not chunk_ready() and time.monotonic() < deadline:  # see the module docstring
+                    time.sleep(0.01)
                 self._start_worker()
                 self._watchdog = threading.Thread(target=self._watch, name="imutrack-watchdog", daemon=True)
                 self._watchdog.start()
@@ -149,15 +151,9 @@ class Scheduler:
         poller, clock, lock = self.poller, time.monotonic, self._lock
         slack = self.interval_s / 2  # a device due within half a round is stepped in this one
         timeout = Poller.MAX_WAIT_S
-        kernel_deadline = clock() + self.KERNEL_WAIT_S
         while self._worker is me:
             poller.round(timeout)
             now = clock()
-            if now < kernel_deadline:
-                if not chunk_ready():  # read, and let the samples wait for the compiled step
-                    timeout = min(Poller.MAX_WAIT_S, 0.02)
-                    continue
-                kernel_deadline = now
             next_due = now + Poller.MAX_WAIT_S
             stepped = False
             for tracker in self._trackers:
