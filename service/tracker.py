@@ -114,7 +114,7 @@ class Tracker:
         self._last_sample_monotonic: float | None = None
         self._last_sample: Sample | None = None
         self._last_q: tuple[float, float, float, float] | None = None  # of the last state, sign continuous
-        #: Called (no arguments, in the estimator's thread) after each state is published.
+        #: Called (no arguments, in the scheduler's thread) after each state is published.
         self._listeners: tuple[Callable[[], None], ...] = ()
         self._stop_reading = threading.Event()
         self._reader: threading.Thread | None = None  # the source's own thread (not a polled source)
@@ -164,7 +164,7 @@ class Tracker:
             self._unpolled.wait(timeout)
         if self._scheduler is not None:
             self._scheduler.remove(self)
-        self.step_waiting()
+        self.step_waiting(timeout)  # a step stalled that long is left to finish on its own
 
     def _read(self) -> None:
         sink = self.buffer.put
@@ -189,13 +189,20 @@ class Tracker:
         with self._estimator_lock:
             self._process_guarded(samples)
 
-    def step_waiting(self) -> None:
+    def step_waiting(self, timeout: float = -1.0) -> bool:
         """Run the estimator over every sample waiting in the buffer, as one chunk, and publish the
-        result (the scheduler's step; the drain and the step are one, so chunks stay in order)."""
-        with self._estimator_lock:
+        result (the scheduler's step; the drain and the step are one, so chunks stay in order).
+        ``timeout``: s to wait for a step or command under way (-1: as long as it takes); False if
+        it did not end in time (nothing was stepped)."""
+        if not self._estimator_lock.acquire(timeout=timeout):
+            return False
+        try:
             samples = self.buffer.drain(0.0)
             if samples:
                 self._process_guarded(samples)
+        finally:
+            self._estimator_lock.release()
+        return True
 
     def _process_guarded(self, samples: list[Sample]) -> None:
         try:
