@@ -1,6 +1,7 @@
 """The Source interface: anything that delivers Samples in real time.
 
-A source runs in its own thread: the service calls ``run(sink, stop)``, which reads
+A source runs in its own thread (a ``PolledSource`` is polled instead; see below): the
+service calls ``run(sink, stop)``, which reads
 from the device (or file, or simulator) and calls ``sink(sample)`` for each Sample
 until ``stop`` is set, then returns. ``sink`` returns False when the sample could
 not be accepted (the service's buffer was full); the source counts that as a drop.
@@ -26,6 +27,13 @@ A ``FleetSource`` is many devices behind one URL (an MQTT topic filter with wild
 not run itself; ``watch(on_device)`` starts it, and each device it finds becomes a Source of
 its own, run like any other (its own buffer, estimator and counters).
 
+A ``PolledSource`` never blocks: instead of a thread of its own it is driven by a
+``drivers.poller.Poller``, which one thread uses to read many sources at once (the service
+polls every serial port of a process from one thread). ``poll(sink, now)`` does what is due at
+host time ``now`` (connect, read what has arrived, hand its samples on) and says what to wait
+for next: a readable file descriptor and/or a time. ``run`` is still there: it drives the source
+with a Poller of its own, in the calling thread.
+
 A ``PushSource`` opens no connection of its own: the device sends its data to the
 service (an HTTP POST to ``/push/<push_path>``), which hands each request body to
 ``accept``. The service mounts that endpoint only when its source is a PushSource, so
@@ -44,7 +52,7 @@ from imutrack.orientation.sample import Sample
 if TYPE_CHECKING:
     from .replay import ReplaySource
 
-__all__ = ["FleetSource", "OnDevice", "PushSource", "Sink", "Source"]
+__all__ = ["FleetSource", "OnDevice", "PolledSource", "PollWait", "PushSource", "Sink", "Source"]
 
 Sink = Callable[[Sample], bool]
 #: ``on_device(name, source) -> accepted``: a FleetSource hands each device it finds to the service.
@@ -89,6 +97,46 @@ class Source(ABC):
     @abstractmethod
     def status(self) -> dict:
         """A JSON-serialisable snapshot: at least {"live": bool, "samples": int}; see the module docstring."""
+
+
+#: What a polled source waits for: (a file descriptor whose readability is news, or None;
+#: a time.monotonic() time, s, to be polled at the latest, or None).
+PollWait = tuple[int | None, float | None]
+
+
+class PolledSource(Source):
+    """A source driven by a poller (drivers.poller.Poller) instead of a thread of its own; see the
+    module docstring. ``poll`` and ``close`` are called from one thread at a time."""
+
+    #: s, the shortest time between two polls of a source that has data (bytes arriving sooner wait
+    #: for the next poll): a 1 kHz device is read a few samples at a time, one wake-up for them all.
+    POLL_INTERVAL = 0.004
+
+    @abstractmethod
+    def poll(self, sink: Sink, now: float) -> PollWait:
+        """Do what is due at host time ``now`` (s, time.monotonic) without blocking: connect or
+        reconnect when the backoff allows, read what has arrived and hand its samples to ``sink``.
+        Returns what to wait for before the next call (PollWait). Raising ends the source (the
+        poller closes it and reports the error)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Release the device (the source may be polled again later: it reconnects)."""
+
+    def run(self, sink: Sink, stop: threading.Event) -> None:
+        """Poll this source alone in the calling thread until ``stop`` is set (returns within about
+        ``Poller.MAX_WAIT_S`` after)."""
+        from .poller import Poller
+
+        poller = Poller(self.POLL_INTERVAL)
+        poller.add(self, sink)
+        try:
+            while not stop.is_set() and poller.sources:
+                poller.round()
+        finally:
+            poller.close()
+        if poller.errors:
+            raise poller.errors[0][1]
 
 
 class PushSource(Source):

@@ -79,7 +79,8 @@ async def _history_socket(websocket: WebSocket, name: str | None, window_s: floa
     except ApiError as exc:
         await websocket.send_denial_response(error_response(exc.status, exc.error, str(exc), exc.detail))
         return
-    await serve_documents(websocket, (tracker,), feed.next)
+    # A feed is one client's (its batches are the news since its own last one): a fan-out group of its own.
+    await serve_documents(websocket, ("history", feed), (tracker,), feed.next)
 
 
 @sockets.websocket("/history/ws")
