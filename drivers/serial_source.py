@@ -16,7 +16,8 @@ port in its ``run`` thread:
   faster (a 1 kHz IMU: a line a millisecond) is read a few lines at a time, one wake-up
   and one parse for them all, at the cost of at most that much latency. ``run`` drives
   the source alone with a poller of its own, and returns within ``Poller.MAX_WAIT_S``
-  after ``stop`` is set.
+  after ``stop`` is set. Where the port has no selectable file descriptor (pyserial on
+  Windows) it is read with pyserial's own non-blocking read, every ``READ_INTERVAL``.
 * Time: samples of protocols with a device clock keep it; the others get host
   arrival times smoothed by ``drivers.timestamps.HostClock``. Either way the times
   pass through a ``TimeGuard``, so the sink never sees a repeated, backward or huge
@@ -36,6 +37,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import os
 from collections.abc import Callable
 
@@ -135,29 +137,37 @@ class SerialSource(PolledSource):
         return self._rate_hz
 
     def poll(self, sink: Sink, now: float) -> PollWait:
-        fd = self._fd
-        if fd is None:
+        port = self._port
+        if port is None:
             if now < self._retry_at:
                 return None, self._retry_at
-            fd = self._open()
-            if fd is None:
+            if not self._open():
                 self._retry_at = now + self.link.next_delay()
                 return None, self._retry_at
-            return fd, None
+            return self._next_read(now)
+        fd = self._fd
         try:
-            data = os.read(fd, self.READ_SIZE)
+            # No descriptor to select on (Windows): pyserial's read with timeout 0 returns what has arrived.
+            data = os.read(fd, self.READ_SIZE) if fd is not None else port.read(self.READ_SIZE)
         except BlockingIOError:  # nothing after all
-            return fd, None
-        except OSError as exc:
+            return self._next_read(now)
+        except (OSError, serial.SerialException) as exc:
             self._lose(exc)
             return None, now  # one try to reopen at once; the backoff after that
-        if not data:  # readable with nothing to read: the device is gone (as pyserial sees it)
+        if not data:
+            if fd is None:  # nothing has arrived yet
+                return self._next_read(now)
+            # readable with nothing to read: the device is gone (as pyserial sees it)
             self._lose(serial.SerialException("the port reports data but returned none (device disconnected?)"))
             return None, now
         if self.raw_sink is not None:
             self.raw_sink(data)
         self._deliver(data, now, sink)
-        return fd, None
+        return self._next_read(now)
+
+    def _next_read(self, now: float) -> PollWait:
+        """What to wait for before the next read: the port's descriptor, else (Windows) the next interval."""
+        return (self._fd, None) if self._fd is not None else (None, now + self.READ_INTERVAL)
 
     def close(self) -> None:
         port, self._port, self._fd = self._port, None, None
@@ -180,22 +190,27 @@ class SerialSource(PolledSource):
         }
 
     # -- port handling -------------------------------------------------------------------
-    def _open(self) -> int | None:
-        """Try to open the port: its (non-blocking) file descriptor, or None (the link counts the failure)."""
+    def _open(self) -> bool:
+        """Try to open the port, non-blocking (False: it failed, and the link counts the failure)."""
         self.link.attempt()
         try:
             port = open_port(self.path, self.baud, self.parity, self.READ_TIMEOUT)
         except PortOpenError as exc:
             self.link.fail(str(exc))
-            return None
+            return False
         self._port = port
-        self._fd = fd = port.fileno()
-        os.set_blocking(fd, False)
+        try:
+            self._fd = fd = port.fileno()
+        except (AttributeError, io.UnsupportedOperation):  # pyserial on Windows: no descriptor to select on
+            self._fd = None
+            port.timeout = 0  # read() returns at once with what has arrived
+        else:
+            os.set_blocking(fd, False)
         if self.link.up():  # a reopen after a loss: start the stream afresh
             self._parser.reset()
             self._clock.reset()
             self._guard.rebase_next()
-        return fd
+        return True
 
     def _lose(self, exc: Exception) -> None:
         self.link.fail(f"{self.path} lost: {exc}")

@@ -190,3 +190,37 @@ def test_a_calibrated_polled_source_is_still_polled_and_corrected(tmp_path):
     correct = calibration.corrector()
     assert [correct(s) for s in got["raw"][:100]] == got["corrected"][:100]
     assert got["raw"][:100] != got["corrected"][:100]
+
+
+def test_a_port_without_a_descriptor_is_read_on_the_interval(scheduler, monkeypatch):
+    """pyserial on Windows gives no file descriptor to select on: the source then reads with pyserial's
+    own non-blocking read every READ_INTERVAL (here on a real pty, its fileno() made unsupported as it is
+    there), delivers every line, and an unplug still reconnects."""
+    import io
+
+    import serial
+
+    def no_descriptor(self):
+        raise io.UnsupportedOperation("fileno")
+
+    monkeypatch.setattr(serial.Serial, "fileno", no_descriptor)
+    encode = encoder("imutrack")
+    device = PtyDevice()
+    try:
+        tracker = Tracker(SerialSource(device.path, protocol="imutrack"), FusionFilter(mode="imu"), name="win",
+                          publish_hz=1000.0)
+        tracker.start(scheduler)
+        wait_for(lambda: tracker.source.status()["connected"], "the port open")
+        assert tracker.source._fd is None  # the interval path, not the selector
+        for start in range(0, 1000, 50):
+            chunk = b"".join(encode(Sample(1.0 + 0.001 * k, Vec3(0.01, -0.02, 0.03), Vec3(0.0, 0.0, 9.81)), None)
+                             for k in range(start, start + 50))
+            assert device.write(chunk) == len(chunk)
+            wait_for(lambda start=start: tracker.buffer.accepted >= start + 50, "reading")
+        wait_for(lambda: tracker.integrated == 1000, "every line")
+        device.unplug()
+        wait_for(lambda: tracker.source.status()["reconnect_attempts"] > 0, "the unplugged port retrying")
+        tracker.stop()
+        assert tracker.health()["samples"]["dropped_total"] == 0
+    finally:
+        device.close()
