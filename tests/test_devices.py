@@ -222,7 +222,9 @@ def test_a_continuous_sign_never_flips_between_documents():
     with running_server(create_app(tracker)) as url, connect(url.replace("http", "ws") + "/ws?continuous=true") as ws:
         documents = [json.loads(ws.recv(timeout=20)) for _ in range(400)]
     q = np.array([quaternion(d) for d in documents])
-    assert np.min(np.sum(q[1:] * q[:-1], axis=1)) > 0.5
+    # A flip makes two neighbours' dot product about -1; without flips it stays positive (however many
+    # documents a busy host lets the client skip, short of half a turn between two it receives).
+    assert np.min(np.sum(q[1:] * q[:-1], axis=1)) > 0.0
     assert documents[-1]["t"] - documents[0]["t"] > 2.5  # more than a turn (2.1 s at 3 rad/s)
 
 

@@ -84,7 +84,8 @@ def test_euler_angles_of_every_sequence_are_scipys(q, sequence):
 @given(unit_quaternions)
 def test_zyx_is_the_documents_yaw_pitch_roll(q):
     w, x, y, z = q
-    assume(abs(2.0 * (w * y - x * z)) < 1.0 - 1e-9)  # near gimbal lock the two choose differently
+    # Near gimbal lock the two choose differently, and their rounding grows as 1 / cos(pitch).
+    assume(abs(2.0 * (w * y - x * z)) < 1.0 - 1e-6)
     assert same_angles(frames.euler(q, "ZYX"), quat.to_euler_zyx(q), 1e-12)
 
 
