@@ -35,15 +35,17 @@ def test_sigterm_with_streams_open_exits_0_without_a_traceback():
             connection = http.client.HTTPConnection(urlsplit(url).netloc, timeout=20)
             connection.request("GET", "/stream?hz=50")
             response = connection.getresponse()
-            assert response.status == 200 and response.readline().startswith(b"data: ")
-            streams.append(response)
+            first = response.readline()
+            assert response.status == 200 and first.startswith(b"data: ")
+            streams.append((response, first))
         process.send_signal(signal.SIGTERM)
         status = process.wait(20)
         out, err = process.communicate()
-        # Each stream ended as a response (its last chunk), not cut off.
-        for response in streams:
+        # Each stream ended as a response (its last chunk), not cut off: after its last whole event (the
+        # last stream opened may have had only the one read above).
+        for response, first in streams:
             rest = response.read()
-            assert rest.endswith(b"\n\n") and response.isclosed()
+            assert (first + rest).endswith(b"\n\n") and response.isclosed()
     finally:
         if process.poll() is None:
             process.kill()
