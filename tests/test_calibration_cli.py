@@ -19,7 +19,7 @@ from imutrack.orientation import quaternion as quat
 from imutrack.orientation.calibration import Calibration, GyroCalibration, MagCalibration
 from imutrack.orientation.metrics import error_angles, rmse_deg
 from imutrack.simulator.imu import read_distortion
-from support import IMUTRACK, Running, read_estimate, run_imutrack, url_problem, wait_for
+from support import IMUTRACK, Running, interrupt, read_estimate, run_imutrack, url_problem, wait_for
 from support.serving import get_json, imutrack_serve, wait_for_json
 
 HARD = (25.0, -12.0, 8.0)
@@ -212,16 +212,6 @@ def launch(*args):
     return subprocess.Popen([IMUTRACK, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def stop(process):
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 def test_live_calibration_on_a_simulated_serial_device(tmp_path):
     """imutrack simulate --pty with distortions (five times real time), imutrack calibrate --source
     serial://PTY: it stops by itself once coverage and residual reach their thresholds, and the
@@ -244,7 +234,7 @@ def test_live_calibration_on_a_simulated_serial_device(tmp_path):
         assert np.linalg.norm(cal.mag.matrix - target) / np.linalg.norm(target) < 0.01
         assert cal.mag.coverage >= 0.35 and cal.device.startswith(f"serial://{pty}")
     finally:
-        stop(sim)
+        interrupt(sim)
 
 
 def test_live_calibration_stops_on_ctrl_c_with_what_it_has(tmp_path):
@@ -262,7 +252,7 @@ def test_live_calibration_stops_on_ctrl_c_with_what_it_has(tmp_path):
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
     finally:
-        stop(proc)
+        interrupt(proc)
     assert proc.returncode == 0, err
     assert "stopped" in err and read_calibration(out).mag is not None
 

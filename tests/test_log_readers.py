@@ -18,6 +18,7 @@ from imutrack.drivers.logs.detect import detect_format
 from imutrack.drivers.logs.euroc import read_euroc
 from imutrack.drivers.logs.phyphox import read_phyphox
 from imutrack.drivers.logs.sensorlogger import read_sensorlogger
+from support.xio import check_xio_values
 
 FIXTURES = Path(__file__).parent / "fixtures"
 G = 9.80665
@@ -254,21 +255,7 @@ def test_phyphox_acceleration_in_g(tmp_path):
 def test_xio_gui_export():
     rec = open_log(FIXTURES / "xio")
     assert rec.format == "xio"
-    b = rec.batch
-    np.testing.assert_allclose(b.t, [0.0, 0.0025, 0.005, 0.0075], atol=1e-15)
-    np.testing.assert_allclose(b.gyr[0], [math.pi / 2, -math.pi / 4, math.pi], rtol=1e-15)
-    np.testing.assert_allclose(b.gyr[3], np.radians([1.0, 2.0, 3.0]), rtol=1e-15)
-    np.testing.assert_allclose(b.acc[1], [0.5 * G, -0.5 * G, G], rtol=1e-15)
-    np.testing.assert_allclose(b.acc[2], [0.0, 0.25 * G, -G], rtol=1e-15)
-    # Magnetometer at 0 and 5 ms (a.u., kept): exact, half way, exact, after the end.
-    np.testing.assert_allclose(b.mag[:3], [[0.25, 0.5, -0.75], [0.5, 0.25, -1.0], [0.75, 0.0, -1.25]])
-    assert np.isnan(b.mag[3]).all()
-    assert any("a.u." in n for n in rec.metadata["notes"])
-    # Quaternion at 2.5 and 7.5 ms: before (NaN), identity, half way to 180 deg about x, exact.
-    assert np.isnan(rec.reference[0]).all()
-    np.testing.assert_array_equal(rec.reference[1], [1, 0, 0, 0])
-    np.testing.assert_allclose(rec.reference[2], [S, S, 0, 0], atol=1e-15)
-    np.testing.assert_array_equal(rec.reference[3], [0, 1, 0, 0])
+    check_xio_values(rec, 0.0025)
 
 
 def test_xio_zip_and_single_file(tmp_path):

@@ -9,42 +9,21 @@ by hand from the files (deg/s -> rad/s, g -> m/s^2, a.u. kept, the quaternion sl
 
 from __future__ import annotations
 
-import math
 import shutil
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from imutrack.drivers.logs import open_log
 from imutrack.errors import LogFormatError
 from support import run_imutrack
+from support.xio import check_xio_values
 
 FIXTURES = Path(__file__).parent / "fixtures"
-G = 9.80665
-S = math.sqrt(0.5)
 VARIANTS = {
     "xio_v1.2": ("x-IMU3 - 0A1B-2C3D-4E5F-6071 (USB)", "x-IMU3 0A1B-2C3D-4E5F-6071 (USB)"),
     "xio_v1.3": ("x-IMU3 1A2B3C4D (UDP)", "x-IMU3 1A2B3C4D (UDP)"),
 }
-
-
-def check_values(rec):
-    b = rec.batch
-    np.testing.assert_allclose(b.t, [0.0, 0.02, 0.04, 0.06], atol=1e-15)
-    np.testing.assert_allclose(b.gyr[0], [math.pi / 2, -math.pi / 4, math.pi], rtol=1e-15)
-    np.testing.assert_allclose(b.gyr[3], np.radians([1.0, 2.0, 3.0]), rtol=1e-15)
-    np.testing.assert_allclose(b.acc[1], [0.5 * G, -0.5 * G, G], rtol=1e-15)
-    np.testing.assert_allclose(b.acc[2], [0.0, 0.25 * G, -G], rtol=1e-15)
-    # magnetometer (a.u., kept) at 0 and 40 ms: exact, half way, exact, after the end
-    np.testing.assert_allclose(b.mag[:3], [[0.25, 0.5, -0.75], [0.5, 0.25, -1.0], [0.75, 0.0, -1.25]])
-    assert np.isnan(b.mag[3]).all()
-    assert any("a.u." in note for note in rec.metadata["notes"])
-    # quaternion at 20 and 60 ms: before (NaN), identity, half way to 180 deg about x, exact
-    assert np.isnan(rec.reference[0]).all()
-    np.testing.assert_array_equal(rec.reference[1], [1, 0, 0, 0])
-    np.testing.assert_allclose(rec.reference[2], [S, S, 0, 0], atol=1e-15)
-    np.testing.assert_array_equal(rec.reference[3], [0, 1, 0, 0])
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
@@ -54,14 +33,14 @@ def test_each_gui_version_read_from_its_export_folder_and_its_device_folder(vari
     for path in (export, export / folder, export / folder / "Inertial.csv"):
         rec = open_log(path)
         assert rec.format == "xio"
-        check_values(rec)
+        check_xio_values(rec, 0.02)
         assert rec.metadata["device"] == device  # from Command.json's ping, either naming
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
 def test_a_zip_of_the_export(tmp_path, variant):
     archive = shutil.make_archive(str(tmp_path / "export"), "zip", FIXTURES / variant)
-    check_values(open_log(archive))
+    check_xio_values(open_log(archive), 0.02)
 
 
 def test_an_export_of_two_devices_names_them(tmp_path):
@@ -69,7 +48,7 @@ def test_an_export_of_two_devices_names_them(tmp_path):
         shutil.copytree(FIXTURES / variant / "Logged Data" / folder, tmp_path / "Logged Data" / folder)
     with pytest.raises(LogFormatError, match="2 devices .*x-IMU3 - 0A1B-2C3D-4E5F-6071 \\(USB\\).*give the folder"):
         open_log(tmp_path / "Logged Data")
-    check_values(open_log(tmp_path / "Logged Data" / VARIANTS["xio_v1.3"][0]))
+    check_xio_values(open_log(tmp_path / "Logged Data" / VARIANTS["xio_v1.3"][0]), 0.02)
 
 
 def test_estimate_reads_the_older_export(tmp_path):

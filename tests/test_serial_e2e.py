@@ -12,7 +12,6 @@ the rotation exp(w (t2 - t1) / 2) (the time base and the gyro path).
 
 import math
 import re
-import signal
 import subprocess
 from contextlib import contextmanager
 from pathlib import Path
@@ -22,7 +21,7 @@ import pytest
 
 from imutrack.orientation import quaternion as quat
 from imutrack.simulator.profiles import ConstantRate
-from support import IMUTRACK
+from support import IMUTRACK, interrupt
 from support.serving import get_json, imutrack_serve, wait_for_json
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,16 +52,6 @@ def first_match(process, pattern):
     return match.group(1)
 
 
-def stop(process):
-    if process.poll() is None:
-        process.send_signal(signal.SIGINT)
-        try:
-            process.wait(20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-
-
 @contextmanager
 def simulated_device(*args):
     """``imutrack simulate --profile constant --ideal --pty ARGS`` running: yields the pty's path."""
@@ -70,7 +59,7 @@ def simulated_device(*args):
     try:
         yield first_match(sim, r"device at [\d.]+ Hz on (\S+)")
     finally:
-        stop(sim)
+        interrupt(sim)
 
 
 def distance_to_truth_curve(q):
@@ -129,7 +118,7 @@ def test_unplug_and_replug(tmp_path):
         first_match(sim, r"on (\S+)")
         with imutrack_serve("--source", f"serial://{link}?protocol=imutrack", "--port", 0) as url:
             before, _ = served(url)
-            stop(sim)  # unplug
+            interrupt(sim)  # unplug
             unplugged = wait_for_json(url + "/health", lambda h: not h["source"]["connected"], what="disconnected")
             assert unplugged["live"] is False and unplugged["source"]["last_error"]
             wait_for_json(url + "/health", lambda h: h["source"]["reconnect_attempts"] >= 2,
@@ -141,7 +130,7 @@ def test_unplug_and_replug(tmp_path):
             after = wait_for_json(url + "/orientation", lambda doc: doc["samples"] > before["samples"] + 50,
                                   what="new samples")
     finally:
-        stop(sim)
+        interrupt(sim)
     assert replugged["source"]["connected"] is True
     assert after["t"] > before["t"]  # the outage was not integrated as a negative or huge step
     assert all(math.isfinite(after["quaternion"][c]) for c in "wxyz")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -27,6 +28,17 @@ def run_imutrack(*args, timeout: float = 120) -> tuple[int, str, str]:
     """Run the installed ``imutrack ARGS`` to completion: (exit status, stdout, stderr)."""
     result = subprocess.run([IMUTRACK, *map(str, args)], capture_output=True, text=True, timeout=timeout)
     return result.returncode, result.stdout, result.stderr
+
+
+def interrupt(process: subprocess.Popen, timeout: float = 20) -> None:
+    """Stop a command as Ctrl-C does (SIGINT), killing it if it has not ended within ``timeout`` s."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+        try:
+            process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
 
 
 def read_estimate(path):
